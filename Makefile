@@ -1,0 +1,34 @@
+# Each target sets up its own virtualenv first (CI and a new machine start bare).
+VENV   ?= .venv
+PY     := $(VENV)/bin/python
+STAMP  := $(VENV)/.cleanmap-installed
+export WANDB_MODE ?= offline
+export HF_HUB_OFFLINE ?= 1
+
+.PHONY: demo test bench lint clean-venv
+
+$(STAMP): pyproject.toml constraints.txt
+	test -x $(PY) || python3 -m venv $(VENV)
+	$(PY) -m pip install -q -c constraints.txt torch torchvision
+	$(PY) -m pip install -q -c constraints.txt -e '.[dev]'
+	touch $(STAMP)
+
+## the main job on the embedded default: data -> train -> score -> alignment -> fusion
+demo: $(STAMP)
+	$(VENV)/bin/cleanmap demo --out runs/demo
+
+## the full test suite (a few minutes on 2 cores)
+test: $(STAMP)
+	$(PY) -m pytest -q tests
+
+## benchmark scripts under eval/ (print tables, write JSON to eval/results/)
+bench: $(STAMP)
+	$(PY) eval/bench_synth.py
+	$(PY) eval/bench_fusion.py
+	$(PY) eval/bench_scoring.py
+
+lint: $(STAMP)
+	$(VENV)/bin/ruff check cleanmap_train tests eval
+
+clean-venv:
+	rm -rf $(VENV)
