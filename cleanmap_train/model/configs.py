@@ -1,0 +1,210 @@
+"""Typed architecture configs of the scoring MLLM (SPEC section 6) and the architecture registry.
+
+An architecture is data: a JSON (or YAML) file in ``cleanmap_train/model/configs/`` chosen by
+name (``paper``, ``tiny``, ``tiny_conv``), or any file path. It maps strictly onto
+:class:`CleanMapConfig` through :func:`cleanmap_train.config.from_dict`; an unknown key or a wrong
+type is an error naming the dotted key and the file. The resolved config is stored inside every
+saved model directory (``config.json``, ``"model_type": "cleanmap_mllm"``), so a directory
+rebuilds its own architecture.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import yaml
+
+from ..config import ConfigError, apply_overrides, from_dict, to_dict
+
+MODEL_TYPE = "cleanmap_mllm"
+CONFIG_DIR = Path(__file__).with_name("configs")
+DTypeName = Literal["float32", "bfloat16", "float16"]
+
+
+@dataclass
+class VisionConfig:
+    """The vision tower: any ``timm`` model whose ``forward_features`` gives tokens or a feature map.
+
+    Attributes:
+        model_name: timm model name (paper: an EVA ViT-g/14, e.g. ``eva_giant_patch14_224``).
+        image_size: square input side in pixels (paper: 448).
+        timm_kwargs: extra keyword arguments of ``timm.create_model`` (e.g. ``img_size`` for a ViT,
+            which makes timm interpolate the position embeddings when pretrained weights load).
+        pretrained_path: local weights file (safetensors / .pth) for ``init="pretrained"``.
+        drop_keys: key prefixes removed from the pretrained state dict before the strict load
+            (e.g. ``["head."]`` for a classifier checkpoint); everything else must match exactly.
+        frozen: keep the tower's weights fixed (paper: yes). A random tower may be trained.
+        merge_tokens: adjacent visual tokens concatenated into one (paper: 4).
+        crop_mode: how ``image_transform`` fits an image to the square input (``squash`` keeps
+            the whole frame, so lane lines at the border survive).
+        dtype: dtype of the tower's weights (bf16 for a frozen tower on a GPU).
+    """
+
+    model_name: str
+    image_size: int
+    timm_kwargs: dict[str, Any] = field(default_factory=dict)
+    pretrained_path: str | None = None
+    drop_keys: list[str] = field(default_factory=list)
+    frozen: bool = True
+    merge_tokens: int = 4
+    crop_mode: Literal["squash", "center", "border"] = "squash"
+    dtype: DTypeName = "float32"
+
+    def __post_init__(self):
+        if self.image_size < 8:
+            raise ValueError(f"vision.image_size must be >= 8, got {self.image_size}")
+        if self.merge_tokens < 1:
+            raise ValueError(f"vision.merge_tokens must be >= 1, got {self.merge_tokens}")
+
+
+@dataclass
+class ProjectorConfig:
+    """The linear projector from ``merge_tokens * tower width`` to the LLM width (trainable)."""
+
+    bias: bool = True
+
+
+@dataclass
+class LLMConfig:
+    """The causal LM.
+
+    Attributes:
+        config: keyword arguments of the transformers config, with ``model_type`` (e.g. the
+            LLaMA-2-7B values). Random init builds the model from it; a pretrained load checks
+            that the loaded config agrees with every key given here (no weights needed for the
+            memory estimate).
+        name_or_path: local directory or hub id of the weights for ``init="pretrained"``.
+        dtype: dtype of the (frozen) base weights; LoRA and the projector stay float32.
+        attn_implementation: transformers attention backend (``sdpa``, ``eager``, ...).
+    """
+
+    config: dict[str, Any]
+    name_or_path: str | None = None
+    dtype: DTypeName = "float32"
+    attn_implementation: str = "sdpa"
+
+    def __post_init__(self):
+        if "model_type" not in self.config:
+            raise ValueError("llm.config must name its model_type (e.g. 'llama')")
+
+
+@dataclass
+class LoRAConfig:
+    """LoRA on the LLM (paper / MiniGPT-v2: r=64, alpha=16, dropout 0.05 on q_proj, v_proj).
+
+    ``modules_to_save`` lists LLM modules trained in full beside LoRA (peft ``modules_to_save``);
+    empty in the paper, ``embed_tokens``/``lm_head`` for a random tiny LLM.
+    """
+
+    r: int = 64
+    alpha: int = 16
+    dropout: float = 0.05
+    target_modules: list[str] = field(default_factory=lambda: ["q_proj", "v_proj"])
+    modules_to_save: list[str] = field(default_factory=list)
+
+    def __post_init__(self):
+        if self.r < 1:
+            raise ValueError(f"lora.r must be >= 1, got {self.r}")
+        if not 0.0 <= self.dropout < 1.0:
+            raise ValueError(f"lora.dropout must be in [0, 1), got {self.dropout}")
+        if not self.target_modules:
+            raise ValueError("lora.target_modules must name at least one module")
+
+
+@dataclass
+class TemplateConfig:
+    """The prompt template and tokenizer (MiniGPT-v2's LLaMA-2 chat form).
+
+    Attributes:
+        prompt: the template; ``image_placeholder`` is replaced by the image embeddings and
+            ``{instruction}`` by the task prompt.
+        tokenizer: ``"llm"`` (load from ``llm.name_or_path``), ``"tiny"`` (build the local tiny
+            tokenizer with the ``tokenizers`` library) or a tokenizer directory.
+        pad_token: the padding token; it must exist in the vocabulary and differ from EOS
+            (LLaMA-2 has none: its ``<unk>`` is used, so no embedding is added).
+        tiny_vocab_size: target vocabulary size of the tiny tokenizer.
+    """
+
+    prompt: str = "[INST] <Img><ImageHere></Img> {instruction} [/INST]"
+    image_placeholder: str = "<ImageHere>"
+    tokenizer: str = "llm"
+    pad_token: str = "<unk>"
+    tiny_vocab_size: int = 512
+
+    def __post_init__(self):
+        if self.prompt.count(self.image_placeholder) != 1:
+            raise ValueError(f"template.prompt must contain {self.image_placeholder!r} exactly once")
+        suffix = self.prompt.split(self.image_placeholder)[1]
+        if self.prompt.count("{instruction}") != 1 or "{instruction}" not in suffix:
+            raise ValueError("template.prompt must contain '{instruction}' once, after the image placeholder")
+
+
+@dataclass
+class CleanMapConfig:
+    """One scoring-model architecture: vision tower, projector, LLM, LoRA and prompt template."""
+
+    name: str
+    vision: VisionConfig
+    llm: LLMConfig
+    projector: ProjectorConfig = field(default_factory=ProjectorConfig)
+    lora: LoRAConfig = field(default_factory=LoRAConfig)
+    template: TemplateConfig = field(default_factory=TemplateConfig)
+    description: str = ""
+    model_type: Literal["cleanmap_mllm"] = MODEL_TYPE
+
+    def to_dict(self) -> dict:
+        return to_dict(self)
+
+
+def available_architectures() -> list[str]:
+    """Names of the architecture files shipped in ``cleanmap_train/model/configs``."""
+    return sorted(p.stem for p in CONFIG_DIR.iterdir() if p.suffix in (".json", ".yaml", ".yml"))
+
+
+def _read_mapping(path: Path) -> dict:
+    try:
+        text = path.read_text()
+        data = json.loads(text) if path.suffix == ".json" else yaml.safe_load(text)
+    except (json.JSONDecodeError, yaml.YAMLError) as e:
+        raise ConfigError(f"{path}: not a valid architecture file: {e}") from None
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}: expected a mapping at the top level, got {type(data).__name__}")
+    return data
+
+
+def resolve_architecture_path(name_or_path: str | Path) -> Path:
+    """A shipped architecture name or a file path -> the file (``ConfigError`` if neither)."""
+    p = Path(name_or_path)
+    if p.is_file():
+        return p
+    for suffix in (".json", ".yaml", ".yml"):
+        cand = CONFIG_DIR / f"{name_or_path}{suffix}"
+        if cand.is_file():
+            return cand
+    raise ConfigError(f"architecture {str(name_or_path)!r}: neither a file nor a known name "
+                      f"(known: {', '.join(available_architectures())})")
+
+
+def load_architecture(name_or_path: str | Path, overrides: dict[str, Any] | list[str] | None = None
+                      ) -> CleanMapConfig:
+    """Load an architecture by name or path, strictly, with optional dotted overrides.
+
+    ``overrides`` is ``{"vision.frozen": False}`` or ``["vision.frozen=false"]``; unknown keys
+    are errors naming the key and the file.
+    """
+    path = resolve_architecture_path(name_or_path)
+    data = _read_mapping(path)
+    if overrides:
+        items = overrides if isinstance(overrides, list) else [f"{k}={json.dumps(v)}" for k, v in overrides.items()]
+        data = apply_overrides(data, items)
+    return from_dict(CleanMapConfig, data, source=str(path))
+
+
+def config_from_dict(data: dict, source: str) -> CleanMapConfig:
+    """A stored ``config.json`` mapping -> :class:`CleanMapConfig` (strict)."""
+    if data.get("model_type") != MODEL_TYPE:
+        raise ConfigError(f"{source}: model_type is {data.get('model_type')!r}, expected {MODEL_TYPE!r}")
+    return from_dict(CleanMapConfig, data, source=source)
