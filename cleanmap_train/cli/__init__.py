@@ -15,6 +15,11 @@ import sys
 COMMAND_MODULES: tuple[str, ...] = (
     "confidence",
     "demo",
+    "fusion",
+    "evaluate",
+    "score",
+    "export",
+    "train",
 )
 
 

@@ -22,7 +22,7 @@ def histogram(scores) -> dict[str, int]:
     if not np.isfinite(x).all():
         raise ValueError("histogram: scores must be finite numbers")
     counts, _ = np.histogram(x, bins=np.asarray(BIN_EDGES))
-    return {label: int(c) for label, c in zip(BIN_LABELS, counts)}
+    return {label: int(c) for label, c in zip(BIN_LABELS, counts, strict=True)}
 
 
 def out_of_range(scores) -> dict[str, int]:

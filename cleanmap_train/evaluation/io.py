@@ -82,7 +82,7 @@ def _read_csv(path: Path, name: str) -> list[Record]:
             if len(fields) != len(header):
                 raise EvaluationInputError(
                     f"{where}: has {len(fields)} fields, the header has {len(header)}")
-            records.append(Record(where, {h: (v if v.strip() else None) for h, v in zip(header, fields)}))
+            records.append(Record(where, {h: (v if v.strip() else None) for h, v in zip(header, fields, strict=True)}))
     return records
 
 
@@ -126,16 +126,18 @@ def _number(value, field: str, where: str, lo: float, hi: float) -> float:
     """A finite number in [lo, hi]; numeric strings (CSV cells) are accepted."""
     if isinstance(value, bool):
         raise EvaluationInputError(f"{where}: {field} must be a number, got {value!r}")
+    shown = value
     if isinstance(value, str):
+        shown = value.strip()
         try:
             value = float(value)
         except ValueError:
-            raise EvaluationInputError(f"{where}: {field} must be a number, got {value!r}") from None
+            raise EvaluationInputError(f"{where}: {field} must be a number, got {shown!r}") from None
     if not isinstance(value, (int, float)):
         raise EvaluationInputError(f"{where}: {field} must be a number, got {type(value).__name__} {value!r}")
     x = float(value)
     if not math.isfinite(x) or x < lo or x > hi:
-        raise EvaluationInputError(f"{where}: {field} = {value!r} is outside [{lo:g}, {hi:g}]")
+        raise EvaluationInputError(f"{where}: {field} = {shown} is outside [{lo:g}, {hi:g}]")
     return x
 
 
@@ -223,7 +225,7 @@ def parse_rows(records: Iterable[Record], kind: str) -> list[dict]:
     for rec in records:
         row = parse(rec.data, rec.where)
         if row["id"] in seen:
-            raise EvaluationInputError(f"{rec.where}: id {row['id']!r} repeats {seen[row['id']]}")
+            raise EvaluationInputError(f"{rec.where}: id {row['id']!r} appears twice (first at {seen[row['id']]})")
         seen[row["id"]] = rec.where
         rows.append(row)
     return rows

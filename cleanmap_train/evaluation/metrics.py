@@ -180,5 +180,7 @@ def bootstrap_ci(
         )
     lo, hi = float(res.confidence_interval.low), float(res.confidence_interval.high)
     if not (np.isfinite(lo) and np.isfinite(hi)):
-        raise UndefinedMetric("some bootstrap resamples have constant scores; the interval is undefined")
+        n_bad = int(np.count_nonzero(~np.isfinite(res.bootstrap_distribution)))
+        raise UndefinedMetric(f"{n_bad} of {n_resamples} bootstrap resamples have constant scores; "
+                              "the interval is undefined")
     return lo, hi

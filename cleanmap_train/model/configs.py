@@ -188,17 +188,30 @@ def resolve_architecture_path(name_or_path: str | Path) -> Path:
                       f"(known: {', '.join(available_architectures())})")
 
 
+def _flatten(overrides: dict[str, Any], prefix: str = "") -> list[str]:
+    """Nested and/or dotted mapping -> ``["a.b=<json>"]``; nested mappings merge key by key."""
+    items = []
+    for key, value in overrides.items():
+        dotted = f"{prefix}{key}"
+        if isinstance(value, dict) and value:
+            items += _flatten(value, dotted + ".")
+        else:
+            items.append(f"{dotted}={json.dumps(value)}")
+    return items
+
+
 def load_architecture(name_or_path: str | Path, overrides: dict[str, Any] | list[str] | None = None
                       ) -> CleanMapConfig:
-    """Load an architecture by name or path, strictly, with optional dotted overrides.
+    """Load an architecture by name or path, strictly, with optional overrides.
 
-    ``overrides`` is ``{"vision.frozen": False}`` or ``["vision.frozen=false"]``; unknown keys
-    are errors naming the key and the file.
+    ``overrides`` is a mapping, nested (``{"vision": {"frozen": False}}``) or dotted
+    (``{"vision.frozen": False}``), or a list ``["vision.frozen=false"]``; unknown keys are
+    errors naming the key and the file.
     """
     path = resolve_architecture_path(name_or_path)
     data = _read_mapping(path)
     if overrides:
-        items = overrides if isinstance(overrides, list) else [f"{k}={json.dumps(v)}" for k, v in overrides.items()]
+        items = overrides if isinstance(overrides, list) else _flatten(overrides)
         data = apply_overrides(data, items)
     return from_dict(CleanMapConfig, data, source=str(path))
 

@@ -1,0 +1,68 @@
+"""``cleanmap export``: a training checkpoint -> a self-contained, parity-checked model directory (issue 5.4)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from ..factors import FACTOR_SETS
+
+
+def register(sub) -> None:
+    from ..confidence import VARIANTS
+    from ..scoring.export import PARITY_TOLERANCE
+    from ..scoring.settings import VISIBILITY_ROUTES
+
+    p = sub.add_parser(
+        "export", help="export a checkpoint as a deployable model directory",
+        description="Write a self-contained model directory (config, safetensors, tokenizer, scoring "
+                    "config) from a checkpoint and check that it scores a probe batch like the checkpoint.")
+    p.add_argument("--checkpoint", type=Path, required=True, help="RUN/checkpoint-N, RUN/final or a model directory")
+    p.add_argument("--out", type=Path, required=True, help="directory to create")
+    p.add_argument("--merge-lora", action="store_true", help="merge LoRA into the LLM (refused on a quantized base)")
+    p.add_argument("--scoring-config", type=Path, default=None,
+                   help="scoring_config.json to ship (default: the checkpoint's, else defaults)")
+    p.add_argument("--factors-set", choices=tuple(FACTOR_SETS), default=None, help="stored factor set")
+    p.add_argument("--variant", choices=VARIANTS, default=None, help="stored confidence variant")
+    p.add_argument("--visibility-route", choices=VISIBILITY_ROUTES, default=None, help="stored visibility route")
+    p.add_argument("--tolerance", type=float, default=PARITY_TOLERANCE,
+                   help="largest allowed |delta p| on the probe batch (float32)")
+    p.add_argument("--device", default=None, help="device of the parity check (default: auto)")
+    p.add_argument("--force", action="store_true", help="replace an existing --out")
+    p.add_argument("--json", action="store_true", help="print the export report as JSON")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    import sys
+
+    from ..config import ConfigError, from_dict, to_dict
+    from ..scoring.export import ExportError, ExportParityError, export_checkpoint, resolve_checkpoint
+    from ..scoring.settings import ScoringConfig
+    from . import UsageError
+
+    try:
+        src = resolve_checkpoint(args.checkpoint)
+        base = ScoringConfig.load(args.scoring_config) if args.scoring_config else ScoringConfig.for_directory(src)
+        flags = {"factors_set": args.factors_set, "variant": args.variant, "visibility_route": args.visibility_route}
+        config = from_dict(ScoringConfig, {**to_dict(base), **{k: v for k, v in flags.items() if v is not None}})
+    except (ExportError, ConfigError) as e:
+        raise UsageError(str(e)) from None
+    try:
+        report = export_checkpoint(src, args.out, merge_lora=args.merge_lora, scoring_config=config,
+                                   overwrite=args.force, tolerance=args.tolerance, device=args.device)
+    except ExportParityError as e:
+        print(f"cleanmap export: parity check failed: {e}", file=sys.stderr)
+        return 1
+    except ExportError as e:
+        raise UsageError(str(e)) from None
+    if args.json:
+        print(json.dumps(report))
+    else:
+        par = report["parity"]
+        print(f"exported {src} -> {args.out} ({'LoRA merged' if args.merge_lora else 'base + LoRA adapter'}, "
+              f"{len(report['weights'])} safetensors files)")
+        print(f"parity on the probe batch ({par['probe']}, {par['dtype']}): max |delta p| = "
+              f"{par['max_abs_delta_p']:.2e}, max |delta C_L| = {par['max_abs_delta_c_l']:.2e} "
+              f"(tolerance {par['tolerance']:g}): passed")
+    return 0

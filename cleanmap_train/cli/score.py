@@ -1,0 +1,85 @@
+"""``cleanmap score``: score a folder / file list / saved dataset with a model directory (issue 5.3).
+
+Thin: builds the :class:`ScoringConfig` (the model directory's ``scoring_config.json`` plus the
+flags given), opens the scorer registered for the directory's ``model_type`` and runs
+:func:`cleanmap_train.scoring.score_dataset`. Under ``accelerate launch`` every process scores
+its share on its own device and the shards are merged into ``--out``.
+"""
+
+from __future__ import annotations
+
+import importlib
+import importlib.util
+from pathlib import Path
+
+from ..factors import FACTOR_SETS
+
+#: Packages that register further scorer model types (e.g. the distilled student) when imported.
+SCORER_PLUGINS: tuple[str, ...] = ("cleanmap_train.distill",)
+
+
+def register(sub) -> None:
+    from ..confidence import VARIANTS
+    from ..scoring.settings import DTYPES, VISIBILITY_ROUTES
+
+    p = sub.add_parser(
+        "score", help="score images for lane-visibility confidence",
+        description="Score every image of PATH with a model directory; one JSONL (or Parquet) row per "
+                    "image. Re-running with the same --out resumes and skips ids already written.")
+    p.add_argument("--model", type=Path, required=True, help="model directory (an export or a checkpoint's model/)")
+    p.add_argument("--images", type=Path, required=True,
+                   help="image folder (recursive), text file list, or a datasets save_to_disk folder")
+    p.add_argument("--out", type=Path, required=True, help="output file: JSONL, or Parquet if it ends in .parquet")
+    p.add_argument("--factors-set", choices=tuple(FACTOR_SETS), default=None,
+                   help="factor subset to score (default: the model's scoring_config.json, else all)")
+    p.add_argument("--batch-size", type=int, default=None, help="images per forward pass")
+    p.add_argument("--variant", choices=VARIANTS, default=None,
+                   help="paper: DPCS/GCS as published; clamped: max(0, S_L - P) (ours)")
+    p.add_argument("--visibility-route", choices=VISIBILITY_ROUTES, default=None,
+                   help="c_l: S_L = round(10 C_L) (paper); distribution: round(E) of the visibility prompt")
+    p.add_argument("--dtype", choices=DTYPES, default=None, help="compute dtype (auto keeps the model's)")
+    p.add_argument("--device", default=None, help="auto, cpu, cuda or cuda:N (default: this process's device)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=run)
+
+
+def _import_plugins() -> None:
+    for name in SCORER_PLUGINS:
+        if importlib.util.find_spec(name) is not None:
+            importlib.import_module(name)
+
+
+def run(args) -> int:
+    from accelerate import PartialState
+
+    from ..config import ConfigError
+    from ..scoring import Scorer, ScoringConfig, score_dataset
+    from ..scoring.inputs import InputError
+    from ..scoring.writer import OutputError
+    from . import UsageError
+
+    if args.batch_size is not None and args.batch_size < 1:
+        raise UsageError(f"--batch-size must be >= 1, got {args.batch_size}")
+    if not (args.model / "config.json").is_file():
+        raise UsageError(f"--model {args.model}: not a model directory (no config.json)")
+    try:
+        config = ScoringConfig.for_directory(
+            args.model, factors_set=args.factors_set, batch_size=args.batch_size, variant=args.variant,
+            visibility_route=args.visibility_route, dtype=args.dtype, device=args.device)
+    except ConfigError as e:
+        raise UsageError(str(e)) from None
+    state = PartialState()
+    device = str(state.device) if config.device == "auto" else config.device
+    _import_plugins()
+    try:
+        scorer = Scorer.from_pretrained(args.model, config=config, device=device)
+    except (FileNotFoundError, ValueError) as e:
+        raise UsageError(f"--model {args.model}: {e}") from None
+    try:
+        summary = score_dataset(scorer, args.images, args.out, progress=not args.no_progress, state=state)
+    except (InputError, OutputError) as e:
+        raise UsageError(str(e)) from None
+    if state.is_main_process:
+        print(f"scored {summary.scored} images ({summary.errors} unreadable, {summary.skipped} already written) "
+              f"of {summary.total} in {args.images} -> {summary.out} ({summary.rows_in_file} rows)")
+    return 0

@@ -1,0 +1,94 @@
+"""``cleanmap train`` (run a training recipe) and ``cleanmap model info`` (parameters and memory).
+
+Thin: parsing and printing only; the work is :func:`cleanmap_train.train.train` and
+:func:`cleanmap_train.model.memory.memory_estimate`.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from ..config import ConfigError
+from . import UsageError
+
+
+def register(sub) -> None:
+    p = sub.add_parser("train", help="train the scoring MLLM with a recipe (accelerate)",
+                       description="Train with a YAML recipe. The same arguments work through "
+                                   "`accelerate launch [--config_file recipes/accelerate/X.yaml] -m cleanmap_train.train`.")
+    p.add_argument("--config", required=True, type=Path, help="recipe YAML (recipes/*.yaml)")
+    p.add_argument("--output-dir", type=Path, help="output directory (overrides run.output_dir)")
+    p.add_argument("--max-steps", type=int, help="optimizer steps (overrides run.max_steps)")
+    p.add_argument("--data", type=Path, help="dataset saved with save_to_disk (overrides data.path)")
+    p.add_argument("--resume", nargs="?", const=True, default=None, metavar="PATH",
+                   help="resume the latest checkpoint in the output directory, or the given checkpoint")
+    p.add_argument("overrides", nargs="*", metavar="key=value", help="dotted recipe overrides, e.g. optim.lr=3e-4")
+    p.set_defaults(func=run_train)
+
+    m = sub.add_parser("model", help="inspect model architectures")
+    msub = m.add_subparsers(dest="model_command", required=True, metavar="SUBCOMMAND")
+    info = msub.add_parser("info", help="parameter counts and estimated training memory (no weights needed)")
+    info.add_argument("--arch", required=True, help="architecture name (paper, tiny, tiny_conv) or file")
+    info.add_argument("--batch-size", type=int, default=1, help="sequences per GPU (paper: 1)")
+    info.add_argument("--gradient-checkpointing", action="store_true", help="estimate with gradient checkpointing")
+    info.add_argument("--sequence-length", type=int, help="tokens per sequence (default: image + longest prompt)")
+    info.add_argument("--json", type=Path, help="also write the estimate as JSON here")
+    info.set_defaults(func=run_model_info)
+
+
+def run_train(args) -> int:
+    from ..train import load_recipe, train
+
+    for item in args.overrides:
+        if "=" not in item:
+            raise UsageError(f"override {item!r}: expected dotted.key=value")
+    try:
+        recipe = load_recipe(args.config, args.overrides)
+    except ConfigError as e:
+        raise UsageError(str(e)) from None
+    if args.data is not None:
+        recipe.data.path = str(args.data)
+    if args.output_dir is not None:
+        recipe.run.output_dir = str(args.output_dir)
+    if args.max_steps is not None:
+        if args.max_steps < 1:
+            raise UsageError(f"--max-steps must be >= 1, got {args.max_steps}")
+        recipe.run.max_steps = args.max_steps
+    try:
+        result = train(recipe, resume=args.resume)
+    except (ConfigError, FileNotFoundError, ValueError) as e:
+        raise UsageError(str(e)) from None
+    s = result.summary
+    print(f"trained {result.global_step}/{result.total_steps} steps on {recipe.data.path}: "
+          f"{s['steps_per_second']:.2f} steps/s, {s['samples_per_second']:.1f} samples/s, "
+          f"peak RSS {s['peak_rss_mib']:.0f} MiB")
+    if result.last_log:
+        print(f"last training loss {result.last_log['loss']:.4f}")
+    if result.eval_metrics:
+        print("held-out: " + ", ".join(f"{k}={v:.4f}" if isinstance(v, float) else f"{k}={v}"
+                                       for k, v in result.eval_metrics.items()))
+    print(f"model: {result.final_dir}")
+    return 0
+
+
+def run_model_info(args) -> int:
+    from ..model import load_architecture
+    from ..model.memory import memory_estimate, memory_table
+
+    try:
+        cfg = load_architecture(args.arch)
+    except ConfigError as e:
+        raise UsageError(str(e)) from None
+    if args.batch_size < 1:
+        raise UsageError(f"--batch-size must be >= 1, got {args.batch_size}")
+    est = memory_estimate(cfg, batch_size=args.batch_size, gradient_checkpointing=args.gradient_checkpointing,
+                          sequence_length=args.sequence_length)
+    print(f"architecture {cfg.name}: {cfg.description}\n")
+    print(memory_table(est))
+    print("\nAn estimate from the architecture file (meta-device build, no weights); see "
+          "cleanmap_train/model/memory.py for the memory model.")
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(est.to_dict(), indent=2) + "\n")
+    return 0

@@ -1,0 +1,159 @@
+"""Capture conditions and how the synthetic generator degrades a scene for each (SPEC section 2).
+
+A condition (clear_day, night, rain ...) fixes the scene lighting, one *primary* operator that
+defines it and the *extra* operators that may come on top (camera blur, vehicles, worn paint).
+A :class:`Plan` is the list of (operator, severity, options) for one image, in the order they
+are applied: paint wear first, then vehicles, then light and weather, camera blur last.
+
+Severities are integers 0..10. :func:`sample_plan` draws the primary severity 0..10 slightly skewed towards mild and
+each extra with probability ``EXTRA_PROBABILITY`` at a severity 1..10 skewed towards mild
+(``1 + floor(10 U^EXTRA_SKEW)``, U uniform), so every factor label covers 0..10 while stacked
+degradations do not push most images to zero visibility: the label-derived confidence spreads
+over its range.
+:func:`plan_at_quality` instead ties all severities to one quality level (1 = pristine,
+0 = unusable), for simulated traversals.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from types import MappingProxyType
+from typing import Mapping
+
+import numpy as np
+
+from ..factors import SCORE_MAX
+
+#: Probability that an extra operator of a condition is applied to an image.
+EXTRA_PROBABILITY = 0.3
+#: Exponent that skews the primary severity towards mild ones (``floor(11 U^PRIMARY_SKEW)``).
+PRIMARY_SKEW = 1.25
+#: Exponent that skews extra severities towards mild ones (1 = uniform 1..10).
+EXTRA_SKEW = 1.6
+#: Shape of the quality -> degradation-level map of :func:`plan_at_quality` (1 = linear).
+QUALITY_GAMMA = 1.5
+#: Order in which operators are applied (paint, objects on the road, light/weather, camera).
+APPLY_ORDER: tuple[str, ...] = (
+    "lane_wear", "occlusion", "illumination", "snow", "night", "streetlight_glare", "fog", "sandstorm",
+    "rain", "blur_day", "blur_night",
+)
+
+
+@dataclass(frozen=True)
+class ConditionRecipe:
+    """How one condition is made: lighting, the primary operator (+ options), the extras."""
+
+    lighting: str
+    primary: str | None
+    primary_options: Mapping[str, object] = field(default_factory=dict)
+    extras: tuple[str, ...] = ()
+    extra_options: Mapping[str, Mapping[str, object]] = field(default_factory=dict)
+
+
+_DAY_EXTRAS = ("blur_day", "occlusion", "lane_wear")
+CONDITION_RECIPES: Mapping[str, ConditionRecipe] = MappingProxyType({
+    "clear_day": ConditionRecipe("day", None, extras=("blur_day", "illumination", "occlusion", "lane_wear"),
+                                 extra_options={"illumination": {"mode": "shadows"}}),
+    "glare": ConditionRecipe("day", "illumination", {"mode": "over_exposure"}, _DAY_EXTRAS),
+    "dusk": ConditionRecipe("dusk", "illumination", {"mode": "darkness"}, ("blur_night", "occlusion", "lane_wear")),
+    "night": ConditionRecipe("night", "night", {}, ("blur_night", "streetlight_glare", "occlusion", "lane_wear")),
+    "rain": ConditionRecipe("overcast", "rain", {}, _DAY_EXTRAS),
+    "snow": ConditionRecipe("overcast", "snow", {}, _DAY_EXTRAS),
+    "fog": ConditionRecipe("overcast", "fog", {}, ("occlusion", "lane_wear")),
+    "sandstorm": ConditionRecipe("day", "sandstorm", {}, ("occlusion", "lane_wear")),
+})
+CONDITIONS: tuple[str, ...] = tuple(CONDITION_RECIPES)
+#: Relative frequency of each condition in a generated dataset: clear days are the most common
+#: capture condition of a fleet, and they give the high-confidence end of the label range.
+CONDITION_WEIGHTS: Mapping[str, int] = MappingProxyType({c: (3 if c == "clear_day" else 1) for c in CONDITIONS})
+
+
+@dataclass(frozen=True)
+class Step:
+    """One operator application: ``op`` at integer ``severity`` with keyword ``options``."""
+
+    op: str
+    severity: int
+    options: Mapping[str, object] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class Plan:
+    """The condition of one image and its ordered degradation steps."""
+
+    condition: str
+    lighting: str
+    steps: tuple[Step, ...]
+
+
+def check_conditions(conditions) -> tuple[str, ...]:
+    """Validate a list of condition names (None -> all); raises ``ValueError`` naming a bad one."""
+    if conditions is None:
+        return CONDITIONS
+    out = tuple(conditions)
+    if not out:
+        raise ValueError("conditions: give at least one condition")
+    for c in out:
+        if c not in CONDITION_RECIPES:
+            raise ValueError(f"unknown condition {c!r}; known conditions: {', '.join(CONDITIONS)}")
+    return out
+
+
+def condition_cycle(conditions: tuple[str, ...]) -> tuple[str, ...]:
+    """The repeating sequence of conditions of a dataset: each ``CONDITION_WEIGHTS[c]`` times,
+    interleaved (clear_day, glare, ..., clear_day, ...), so any prefix is balanced."""
+    counts = {c: CONDITION_WEIGHTS[c] for c in conditions}
+    out: list[str] = []
+    while any(counts.values()):
+        for c in conditions:
+            if counts[c]:
+                out.append(c)
+                counts[c] -= 1
+    return tuple(out)
+
+
+def _ordered(steps: list[Step]) -> tuple[Step, ...]:
+    return tuple(sorted(steps, key=lambda s: APPLY_ORDER.index(s.op)))
+
+
+def sample_plan(condition: str, rng: np.random.Generator) -> Plan:
+    """Draw the degradation steps of one image of ``condition`` (see the module docstring)."""
+    r = CONDITION_RECIPES[check_conditions([condition])[0]]
+    steps = []
+    if r.primary is not None:
+        severity = min(SCORE_MAX, int((SCORE_MAX + 1) * rng.random() ** PRIMARY_SKEW))
+        steps.append(Step(r.primary, severity, r.primary_options))
+    for op in r.extras:
+        if rng.random() < EXTRA_PROBABILITY:
+            severity = 1 + min(SCORE_MAX - 1, int(SCORE_MAX * rng.random() ** EXTRA_SKEW))
+            steps.append(Step(op, severity, r.extra_options.get(op, {})))
+    return Plan(condition, r.lighting, _ordered(steps))
+
+
+def plan_at_quality(condition: str, quality: float, rng: np.random.Generator) -> Plan:
+    """Steps of one image of a traversal at ``quality`` in [0, 1] (1 = pristine, 0 = unusable).
+
+    The degradation level is ``10 (1 - quality)^QUALITY_GAMMA``; the primary severity is that
+    level plus Gaussian jitter (sd 1), and each extra comes on with probability
+    ``0.7 (1 - quality)`` at 40-100% of the level. Quality 1 gives all zeros.
+    """
+    q = float(quality)
+    if not (0.0 <= q <= 1.0):
+        raise ValueError(f"quality must be in [0, 1], got {quality!r}")
+    r = CONDITION_RECIPES[check_conditions([condition])[0]]
+    level = SCORE_MAX * (1.0 - q) ** QUALITY_GAMMA
+    jitter = rng.normal(0.0, 1.0) if 0.0 < q < 1.0 else 0.0
+
+    def sev(x: float) -> int:
+        return int(np.clip(np.rint(x), 0, SCORE_MAX))
+
+    steps = []
+    if r.primary is not None:
+        steps.append(Step(r.primary, sev(level + jitter), r.primary_options))
+    for op in r.extras:
+        if rng.random() < 0.7 * (1.0 - q):
+            steps.append(Step(op, sev(level * rng.uniform(0.4, 1.0)), r.extra_options.get(op, {})))
+    if r.primary is None and not steps and q < 1.0:
+        # a clear day still needs some degradation at this quality: occlusion or wear
+        steps.append(Step(str(rng.choice(["occlusion", "lane_wear"])), sev(level), {}))
+    return Plan(condition, r.lighting, _ordered([s for s in steps if s.severity > 0 or s.op == r.primary]))

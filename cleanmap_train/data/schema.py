@@ -1,0 +1,176 @@
+"""The dataset schema (SPEC section 2: one column per visibility factor) and its validation.
+
+Columns:
+  * ``id`` (string, unique, non-empty) and ``image`` (``datasets.Image``);
+  * one ``int8`` column per factor key of :data:`cleanmap_train.factors.FACTOR_KEYS`, 0..10 in
+    the *stored* orientation (severity, higher = worse; ``visibility`` higher = better). Null
+    means "not annotated" (real data); synthetic data writes 0 for an absent factor;
+  * ``description`` (string): the answer to the scene-description prompt (may be null);
+  * ``condition`` (string, e.g. ``clear_day``, ``night``, ``rain``; may be null);
+  * optional metadata: ``link_area``, ``local_map_id``, ``timestamp`` (ISO 8601), ``source``
+    (strings) and ``human_confidence`` (float32, 0..10: a human's overall confidence, if any).
+"""
+
+from __future__ import annotations
+
+import math
+from datetime import datetime
+from typing import Iterable, Mapping
+
+import datasets
+
+from ..factors import FACTOR_KEYS, SCORE_MAX, SCORE_MIN
+
+METADATA_COLUMNS: tuple[str, ...] = ("link_area", "local_map_id", "timestamp", "source")
+HUMAN_CONFIDENCE = "human_confidence"
+#: Column order of every dataset this package writes.
+COLUMNS: tuple[str, ...] = ("id", "image", *FACTOR_KEYS, "description", "condition", *METADATA_COLUMNS,
+                            HUMAN_CONFIDENCE)
+
+FEATURES = datasets.Features({
+    "id": datasets.Value("string"),
+    "image": datasets.Image(),
+    **{k: datasets.Value("int8") for k in FACTOR_KEYS},
+    "description": datasets.Value("string"),
+    "condition": datasets.Value("string"),
+    **{k: datasets.Value("string") for k in METADATA_COLUMNS},
+    HUMAN_CONFIDENCE: datasets.Value("float32"),
+})
+
+
+class SchemaError(ValueError):
+    """A dataset or row does not follow :data:`FEATURES`; the message names the row and column."""
+
+
+def check_score(key: str, value) -> int | None:
+    """A factor value -> int in 0..10 or None; raises ``ValueError`` with the problem.
+
+    Accepts integers and integer-valued floats (``7.0``, as CSV tools write them); rejects
+    booleans, fractions, NaN and anything outside 0..10.
+    """
+    if value is None:
+        return None
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ValueError(f"{key}={value!r} is not an integer score")
+    if isinstance(value, float):
+        if math.isnan(value):
+            return None
+        if not value.is_integer():
+            raise ValueError(f"{key}={value!r} is not an integer score")
+    v = int(value)
+    if not SCORE_MIN <= v <= SCORE_MAX:
+        raise ValueError(f"{key}={v} is outside {SCORE_MIN}..{SCORE_MAX}")
+    return v
+
+
+def check_timestamp(value) -> str | None:
+    """An ISO 8601 timestamp string (or None) -> its normalised form; ``ValueError`` otherwise."""
+    if value is None:
+        return None
+    if not isinstance(value, str):
+        raise ValueError(f"timestamp={value!r} is not an ISO 8601 string")
+    try:
+        return datetime.fromisoformat(value.replace("Z", "+00:00")).isoformat()
+    except ValueError:
+        raise ValueError(f"timestamp={value!r} is not an ISO 8601 date/time") from None
+
+
+def row_problems(row: Mapping) -> list[str]:
+    """Problems of one row's label and metadata columns (not the image); empty when valid."""
+    problems = []
+    unknown = sorted(set(row) - set(COLUMNS))
+    if unknown:
+        problems.append(f"unknown column(s) {', '.join(unknown)}")
+    rid = row.get("id")
+    if not isinstance(rid, str) or not rid.strip():
+        problems.append(f"id={rid!r} must be a non-empty string")
+    for key in FACTOR_KEYS:
+        try:
+            check_score(key, row.get(key))
+        except ValueError as e:
+            problems.append(str(e))
+    for key in ("description", "condition", *METADATA_COLUMNS):
+        v = row.get(key)
+        if v is not None and not isinstance(v, str):
+            problems.append(f"{key}={v!r} must be a string or null")
+    if isinstance(row.get("condition"), str) and not row["condition"].strip():
+        problems.append("condition is an empty string (use null for unknown)")
+    try:
+        check_timestamp(row.get("timestamp"))
+    except ValueError as e:
+        problems.append(str(e))
+    hc = row.get(HUMAN_CONFIDENCE)
+    if hc is not None and (isinstance(hc, bool) or not isinstance(hc, (int, float))
+                           or not (SCORE_MIN <= hc <= SCORE_MAX)):
+        problems.append(f"{HUMAN_CONFIDENCE}={hc!r} must be a number in {SCORE_MIN}..{SCORE_MAX} or null")
+    return problems
+
+
+def features_problems(features: datasets.Features) -> list[str]:
+    """Differences between ``features`` and :data:`FEATURES` (missing, extra, wrong type)."""
+    problems = []
+    for name, feat in FEATURES.items():
+        if name not in features:
+            problems.append(f"column {name!r} is missing")
+        elif features[name] != feat:
+            problems.append(f"column {name!r} has type {features[name]}, expected {feat}")
+    for name in features:
+        if name not in FEATURES:
+            problems.append(f"unknown column {name!r}")
+    return problems
+
+
+def validate_dataset(ds: datasets.Dataset, *, decode_images: bool = True, max_problems: int = 50) -> list[str]:
+    """All problems of a dataset against the schema, each naming the row index and id.
+
+    Checks the features, unique non-empty ids, label ranges and metadata, and (with
+    ``decode_images``) that every image decodes. Returns at most ``max_problems`` messages;
+    an empty list means the dataset is valid.
+    """
+    problems = features_problems(ds.features)
+    if problems:
+        return problems
+    if len(ds) == 0:
+        return ["the dataset has no rows"]
+    seen: dict[str, int] = {}
+    table = ds.remove_columns("image")
+    for i, row in enumerate(table):
+        where = f"row {i} (id {row['id']!r})"
+        problems.extend(f"{where}: {p}" for p in row_problems(row))
+        if row["id"] in seen:
+            problems.append(f"{where}: duplicate id, first used in row {seen[row['id']]}")
+        seen.setdefault(row["id"], i)
+        if len(problems) >= max_problems:
+            return problems[:max_problems]
+    if decode_images:
+        ids = table["id"]
+        raw = ds.cast_column("image", datasets.Image(decode=False))
+        for i, item in enumerate(raw["image"]):
+            problems.extend(f"row {i} (id {ids[i]!r}): {p}" for p in _image_problems(item))
+            if len(problems) >= max_problems:
+                break
+    return problems[:max_problems]
+
+
+def _image_problems(item) -> Iterable[str]:
+    import io
+
+    from PIL import Image
+
+    if item is None or (item.get("bytes") is None and item.get("path") is None):
+        return ["image is missing"]
+    try:
+        if item.get("bytes") is not None:
+            with Image.open(io.BytesIO(item["bytes"])) as im:
+                im.load()
+        else:
+            with Image.open(item["path"]) as im:
+                im.load()
+    except Exception as e:  # noqa: BLE001 - PIL raises many types for corrupt data
+        return [f"image does not decode ({type(e).__name__}: {e})"]
+    return []
+
+
+def empty_row() -> dict:
+    """A row with every column null (callers fill in what they know)."""
+    return {name: None for name in COLUMNS}

@@ -1,0 +1,154 @@
+"""The synthetic labelled dataset: procedural roads x degradation operators (SPEC sections 2, 6).
+
+Each image ``i`` of a dataset with seed ``s`` is made from its own generators
+``numpy.random.default_rng([s, i, stream])``, so the same seed gives the same PNG bytes
+whatever ``n`` is or how many processes render. Labels:
+
+* every factor of the plan's operators: the operator severity (integer 0..10), except
+  ``occlusion`` and ``degradation``, which are the measured fraction of lane length that the
+  vehicles hide / the wear erased, times 10, rounded;
+* every factor the plan does not apply: 0 (the generator knows it is absent);
+* ``visibility``: measured from the final pixels (:mod:`cleanmap_train.data.visibility`).
+"""
+
+from __future__ import annotations
+
+from typing import Callable, Sequence
+
+import cv2
+import datasets
+import numpy as np
+
+from ..factors import FACTOR_KEYS, SCORE_MAX, VISIBILITY_KEY
+from .conditions import CONDITIONS, Plan, check_conditions, condition_cycle, plan_at_quality, sample_plan
+from .degrade import OPERATORS
+from .describe import describe_scene
+from .frame import Frame
+from .scenes import render_scene, sample_scene
+from .schema import FEATURES, empty_row
+from .visibility import measure_visibility
+
+SOURCE = "synthetic"
+_SCENE, _PLAN, _OPS = 0, 1, 2  # generator streams of one image
+
+
+def image_rng(seed: int, index: int, stream: int) -> np.random.Generator:
+    """The generator of one stream of image ``index`` of a dataset with ``seed``."""
+    return np.random.default_rng([int(seed), int(index), int(stream)])
+
+
+def _round_fraction(f: float) -> int:
+    return int(np.clip(np.floor(SCORE_MAX * f + 0.5), 0, SCORE_MAX))
+
+
+def check_image_size(image_size: int) -> int:
+    if isinstance(image_size, bool) or not isinstance(image_size, (int, np.integer)) or image_size < 16:
+        raise ValueError(f"image_size must be an integer >= 16, got {image_size!r}")
+    return int(image_size)
+
+
+def render_plan(plan: Plan, image_size: int, seed: int, index: int) -> tuple[Frame, dict[str, int]]:
+    """Render the scene of image ``index`` and apply ``plan`` -> (final frame, factor labels)."""
+    rng = image_rng(seed, index, _SCENE)
+    frame = render_scene(sample_scene(rng, plan.lighting), image_size, rng)
+    labels = {k: 0 for k in FACTOR_KEYS}
+    for k, step in enumerate(plan.steps):
+        op = OPERATORS[step.op]
+        frame = op.fn(frame, step.severity, image_rng(seed, index, _OPS + k), **dict(step.options))
+        value = _round_fraction(frame.info[op.measured_info]) if op.measured_info else int(step.severity)
+        labels[op.factor] = max(labels[op.factor], value)
+    labels[VISIBILITY_KEY] = measure_visibility(frame.image, frame.lane_mask).score
+    return frame, labels
+
+
+def encode_png(image: np.ndarray) -> bytes:
+    """RGB uint8 -> PNG bytes (OpenCV; deterministic)."""
+    ok, buf = cv2.imencode(".png", cv2.cvtColor(image, cv2.COLOR_RGB2BGR))
+    if not ok:  # pragma: no cover - OpenCV fails only on invalid arrays
+        raise RuntimeError("PNG encoding failed")
+    return buf.tobytes()
+
+
+def make_row(plan: Plan, image_size: int, seed: int, index: int, row_id: str, source: str = SOURCE) -> dict:
+    """One dataset row (see :data:`~.schema.FEATURES`) for ``plan``; the image as PNG bytes."""
+    frame, labels = render_plan(plan, image_size, seed, index)
+    row = empty_row()
+    row.update(labels)
+    row.update(id=row_id, image={"bytes": encode_png(frame.image), "path": None},
+               description=describe_scene(frame.info["scene"], plan.condition, labels),
+               condition=plan.condition, source=source)
+    return row
+
+
+def rows_to_dataset(rows: Sequence[dict]) -> datasets.Dataset:
+    """Rows (dicts with every column of FEATURES) -> ``datasets.Dataset`` with :data:`FEATURES`."""
+    cols = {name: [r[name] for r in rows] for name in FEATURES}
+    return datasets.Dataset.from_dict(cols, features=FEATURES)
+
+
+def _synth_task(args) -> dict:
+    seed, index, image_size, cycle = args
+    condition = cycle[index % len(cycle)]
+    plan = sample_plan(condition, image_rng(seed, index, _PLAN))
+    return make_row(plan, image_size, seed, index, f"synth-{seed}-{index:06d}")
+
+
+def _map(fn: Callable, tasks: list, num_proc: int) -> list:
+    if num_proc <= 1 or len(tasks) < 2 * num_proc:
+        return [fn(t) for t in tasks]
+    import multiprocessing as mp
+
+    with mp.get_context("spawn").Pool(num_proc) as pool:
+        return pool.map(fn, tasks, chunksize=max(1, len(tasks) // (8 * num_proc)))
+
+
+def generate_rows(n: int, seed: int, image_size: int = 448, conditions: Sequence[str] | None = None,
+                  *, num_proc: int = 1) -> list[dict]:
+    """The rows of :func:`generate_dataset` (conditions follow :func:`~.conditions.condition_cycle`)."""
+    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
+        raise ValueError(f"n must be a positive integer, got {n!r}")
+    cycle = condition_cycle(check_conditions(conditions))
+    size = check_image_size(image_size)
+    return _map(_synth_task, [(int(seed), i, size, cycle) for i in range(int(n))], int(num_proc))
+
+
+def generate_dataset(n: int, seed: int, image_size: int = 448, conditions: Sequence[str] | None = None,
+                     *, num_proc: int = 1) -> datasets.Dataset:
+    """``n`` labelled synthetic images (rows follow FEATURES; ``image`` decodes to PIL).
+
+    ``conditions`` (default: all of :data:`~.conditions.CONDITIONS`) are assigned in turn by
+    index, clear_day three times as often as the others (``CONDITION_WEIGHTS``); severities are sampled by :func:`~.conditions.sample_plan`. ``num_proc`` > 1 renders
+    in worker processes (same bytes as one process).
+    """
+    return rows_to_dataset(generate_rows(n, seed, image_size, conditions, num_proc=num_proc))
+
+
+def _quality_task(args) -> dict:
+    quality, seed, index, image_size, conditions = args
+    rng = image_rng(seed, index, _PLAN)
+    condition = conditions[int(rng.integers(len(conditions)))]
+    plan = plan_at_quality(condition, quality, rng)
+    return make_row(plan, image_size, seed, index, f"quality{quality:.3f}-{seed}-{index:05d}",
+                    source=f"{SOURCE}:quality={quality:.3f}")
+
+
+def sample_at_quality(quality: float, n: int, seed: int, image_size: int,
+                      *, conditions: Sequence[str] | None = None) -> datasets.Dataset:
+    """``n`` images of one simulated traversal whose degradation is set by ``quality`` in [0, 1].
+
+    1 = pristine (all severities 0), 0 = unusable (every operator of the condition near 10).
+    Conditions are drawn at random from ``conditions`` (default all); severities follow
+    :func:`~.conditions.plan_at_quality`, so the label-derived DPCS falls as quality falls.
+    """
+    q = float(quality)
+    if not (0.0 <= q <= 1.0):
+        raise ValueError(f"quality must be in [0, 1], got {quality!r}")
+    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
+        raise ValueError(f"n must be a positive integer, got {n!r}")
+    conds = check_conditions(conditions)
+    size = check_image_size(image_size)
+    return rows_to_dataset([_quality_task((q, int(seed), i, size, conds)) for i in range(int(n))])
+
+
+__all__ = ["CONDITIONS", "SOURCE", "generate_dataset", "generate_rows", "make_row", "render_plan",
+           "rows_to_dataset", "sample_at_quality"]

@@ -1,0 +1,217 @@
+"""DBSCAN fusion of aligned lane points into lane polylines (SPEC section 8).
+
+The aligned points of the selected local maps, and the prior map's lane points as the paper
+does, are clustered with ``sklearn.cluster.DBSCAN(algorithm="kd_tree")``; noise is dropped and
+every cluster that holds at least ``min_local_points`` local-map points becomes a lane line.
+Prior points help connect clusters and confirm them: a cluster that holds no prior point (a lane
+the prior does not know, or a false detection) must be seen by ``min_maps_new_lane`` distinct
+local maps. The lane's geometry comes from the local-map points only, so that an out-of-date
+prior cannot pull the fused lane towards itself.
+
+``eps`` follows the point density when not fixed: ``eps_scale`` times the median distance to
+the ``min_samples``-th neighbour, clipped to ``[eps_min, eps_max]`` (``eps_max`` stays below half
+a lane width so that neighbouring lanes do not merge).
+
+Memory guard: sklearn's DBSCAN holds every point's eps-neighbourhood at once, which blows up on
+dense clouds (10^6 points with hundreds of neighbours each). Points are first binned on a grid of
+side ``voxel_fraction * eps``; DBSCAN runs on the occupied cells' centroids with the cell counts
+as ``sample_weight`` (so ``min_samples`` still counts points), and each point takes its cell's
+label. The cost is then bounded by the area the lanes cover, not by the number of points.
+
+A cluster becomes polylines by ordering its points along their principal direction (numpy
+SVD) in bins of ``bin_length`` metres and tracking lines through the bins: inside a bin the
+lateral offsets split where they are more than ``line_gap`` apart, and each group continues the
+nearest track (DBSCAN is single-linkage: a few noisy points between two lanes chain them into
+one cluster, which must still give two lane lines). Each track takes the median lateral
+position per bin, splits where no points fall for ``max_gap`` metres, is smoothed with a moving
+average and dropped when shorter than ``min_lane_length``. Clusters that curve by more than
+about 60 degrees inside one link area are not ordered correctly by this rule (the link areas
+here are road segments).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.ndimage import uniform_filter1d
+from scipy.spatial import cKDTree
+from sklearn.cluster import DBSCAN
+
+from .geometry import as_points, principal_axes
+from .maps import LaneLine
+
+PRIOR_SOURCE = -1  # source label of prior-map points
+
+
+@dataclass(frozen=True)
+class DBSCANFusionConfig:
+    """DBSCAN fusion settings (metres)."""
+
+    eps: float | None = None  # fixed eps; None: from the point density
+    eps_scale: float = 1.5
+    eps_min: float = 0.3
+    eps_max: float = 1.2  # below half of a 3.5 m lane width, with room for lateral noise
+    min_samples: int = 5
+    voxel_fraction: float = 0.25  # grid cell side as a fraction of eps (memory guard)
+    include_prior: bool = True  # cluster the prior map's points too (the paper's setting)
+    prior_spacing: float = 0.5  # m, sampling of prior lanes into points
+    min_local_points: int = 5  # local-map points a cluster needs to become a lane
+    min_maps_new_lane: int = 2  # local maps that must see a cluster holding no prior point
+    bin_length: float = 1.0  # m, vertex spacing of fused polylines
+    min_bin_points: int = 2
+    line_gap: float = 1.0  # m: lateral gap inside a bin that separates two lines of one cluster
+    link_distance: float = 0.8  # m: largest lateral step of a line track from one bin to the next
+    max_gap: float = 3.0  # m without points that splits a lane
+    smoothing_window: int = 3  # bins, moving average of the lateral position
+    min_lane_length: float = 3.0  # m
+    density_sample: int = 20000  # points used to estimate the density
+
+    def __post_init__(self):
+        if self.eps is not None and self.eps <= 0:
+            raise ValueError(f"eps must be positive, got {self.eps}")
+        if not 0 < self.eps_min <= self.eps_max:
+            raise ValueError(f"need 0 < eps_min <= eps_max, got {self.eps_min}, {self.eps_max}")
+        if self.min_samples < 1 or self.min_local_points < 1:
+            raise ValueError("min_samples and min_local_points must be >= 1")
+        if not 0 < self.voxel_fraction <= 1:
+            raise ValueError(f"voxel_fraction must be in (0, 1], got {self.voxel_fraction}")
+
+
+@dataclass
+class FusionOutput:
+    """Result of :func:`fuse_points`.
+
+    ``labels (N,)`` is the cluster of every input point (-1 noise); ``lanes`` the fused lane
+    lines, each with ``support[i]`` = the number of distinct local maps among its points.
+    """
+
+    lanes: list[LaneLine]
+    labels: np.ndarray
+    eps: float
+    n_clusters: int
+    n_noise: int
+    support: list[int] = field(default_factory=list)
+
+    def to_json(self) -> dict:
+        return {"eps": round(self.eps, 4), "n_clusters": self.n_clusters, "n_noise": self.n_noise,
+                "n_lanes": len(self.lanes), "support": self.support}
+
+
+def estimate_eps(points: np.ndarray, config: DBSCANFusionConfig, rng: np.random.Generator | None = None) -> float:
+    """Density-based eps (see the module docstring); ``config.eps`` when that is fixed."""
+    if config.eps is not None:
+        return float(config.eps)
+    p = as_points(points)
+    if len(p) <= config.min_samples:
+        return float(config.eps_max)
+    rng = rng or np.random.default_rng(0)
+    sample = p if len(p) <= config.density_sample else p[rng.choice(len(p), config.density_sample, replace=False)]
+    d, _ = cKDTree(p).query(sample, k=config.min_samples + 1)
+    return float(np.clip(config.eps_scale * np.median(d[:, -1]), config.eps_min, config.eps_max))
+
+
+def _voxel_dbscan(points: np.ndarray, eps: float, min_samples: int, voxel: float) -> np.ndarray:
+    """DBSCAN labels of ``points`` computed on voxel centroids weighted by their counts."""
+    cells = np.floor((points - points.min(axis=0)) / voxel).astype(np.int64)
+    _, inverse, counts = np.unique(cells, axis=0, return_inverse=True, return_counts=True)
+    inverse = inverse.reshape(-1)
+    centroids = np.zeros((len(counts), 2))
+    np.add.at(centroids, inverse, points)
+    centroids /= counts[:, None]
+    labels = DBSCAN(eps=eps, min_samples=min_samples, algorithm="kd_tree").fit(
+        centroids, sample_weight=counts).labels_
+    return labels[inverse]
+
+
+def _track_lines(s: np.ndarray, lat: np.ndarray, config: DBSCANFusionConfig) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Line tracks through points given in a cluster's principal frame ``(s, lat)``.
+
+    In every bin of ``bin_length`` along ``s`` the lateral offsets are split into groups wherever
+    two sorted neighbours are more than ``line_gap`` apart; a group (with at least
+    ``min_bin_points`` points) continues the nearest track that ended within ``max_gap`` and
+    ``link_distance`` laterally, else it starts a new track. Returns per track the arrays of
+    group medians ``(s, lat)``, ordered along ``s``.
+    """
+    b = np.floor((s - s.min()) / config.bin_length).astype(np.int64)
+    order = np.lexsort((lat, b))
+    b, s, lat = b[order], s[order], lat[order]
+    uniq, start, count = np.unique(b, return_index=True, return_counts=True)
+    tracks: list[dict] = []
+    for i0, k in zip(start, count):
+        ls, ss = lat[i0:i0 + k], s[i0:i0 + k]  # sorted by lateral offset inside the bin
+        cuts = np.flatnonzero(np.diff(ls) > config.line_gap) + 1
+        groups = [(float(np.median(gs)), float(np.median(gl)))
+                  for gs, gl in zip(np.split(ss, cuts), np.split(ls, cuts)) if len(gl) >= config.min_bin_points]
+        taken: set[int] = set()
+        for gs, gl in sorted(groups, key=lambda g: g[1]):
+            best, best_d = None, config.link_distance
+            for t_idx, tr in enumerate(tracks):
+                if t_idx in taken or gs - tr["s"][-1] > config.max_gap:
+                    continue
+                d = abs(tr["l"][-1] - gl)
+                if d <= best_d:
+                    best, best_d = t_idx, d
+            if best is None:
+                tracks.append({"s": [gs], "l": [gl]})
+                taken.add(len(tracks) - 1)
+            else:
+                tracks[best]["s"].append(gs)
+                tracks[best]["l"].append(gl)
+                taken.add(best)
+    return [(np.array(t["s"]), np.array(t["l"])) for t in tracks]
+
+
+def cluster_to_polylines(points: np.ndarray, config: DBSCANFusionConfig) -> list[np.ndarray]:
+    """Polylines ``(K, 2)`` through one cluster's points: line tracks along the cluster's
+    principal direction (numpy SVD), split at gaps, smoothed, short pieces dropped."""
+    p = as_points(points)
+    if len(p) < 2:
+        return []
+    c, u, n = principal_axes(p)
+    pieces = []
+    for ts, tl in _track_lines((p - c) @ u, (p - c) @ n, config):
+        cut = np.flatnonzero(np.diff(ts) > config.max_gap) + 1
+        for seg_s, seg_l in zip(np.split(ts, cut), np.split(tl, cut)):
+            if len(seg_s) < 2 or seg_s[-1] - seg_s[0] < config.min_lane_length:
+                continue
+            if config.smoothing_window > 1 and len(seg_l) >= config.smoothing_window:
+                inner = uniform_filter1d(seg_l, config.smoothing_window, mode="nearest")
+                seg_l = np.concatenate([[seg_l[0]], inner[1:-1], [seg_l[-1]]])
+            pieces.append(c + np.outer(seg_s, u) + np.outer(seg_l, n))
+    return pieces
+
+
+def fuse_points(points: np.ndarray, source: np.ndarray, config: DBSCANFusionConfig = DBSCANFusionConfig(),
+                *, lane_type: str = "fused") -> FusionOutput:
+    """Cluster lane points and turn the clusters into lane lines.
+
+    Args:
+        points: ``(N, 2)`` aligned lane points of the selected local maps (and the prior).
+        source: ``(N,)`` which local map each point came from (0, 1, ...), or
+            :data:`PRIOR_SOURCE` for prior-map points.
+    Returns:
+        :class:`FusionOutput`; empty (no lanes) when there are no points or only noise.
+    """
+    p = as_points(points, "fusion points")
+    src = np.asarray(source).reshape(-1)
+    if src.shape != (len(p),):
+        raise ValueError(f"fuse_points: {len(src)} source labels for {len(p)} points")
+    if len(p) == 0 or not (src != PRIOR_SOURCE).any():
+        return FusionOutput([], np.full(len(p), -1), float(config.eps or config.eps_max), 0, len(p))
+    eps = estimate_eps(p, config)
+    labels = _voxel_dbscan(p, eps, config.min_samples, config.voxel_fraction * eps)
+    lanes, support = [], []
+    cluster_ids = np.unique(labels[labels >= 0])
+    for k in cluster_ids:
+        member = labels == k
+        local = member & (src != PRIOR_SOURCE)
+        if local.sum() < config.min_local_points:
+            continue
+        n_maps = len(np.unique(src[local]))
+        if not (member & (src == PRIOR_SOURCE)).any() and n_maps < config.min_maps_new_lane:
+            continue
+        for piece in cluster_to_polylines(p[local], config):
+            lanes.append(LaneLine(f"fused:{len(lanes)}", piece, lane_type))
+            support.append(int(n_maps))
+    return FusionOutput(lanes, labels, eps, len(cluster_ids), int((labels < 0).sum()), support)

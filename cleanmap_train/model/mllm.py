@@ -1,0 +1,307 @@
+"""The assembled scoring MLLM, MiniGPT-v2 style (SPEC section 6): tower -> merge -> projector -> LLaMA + LoRA.
+
+:class:`CleanMapModel` is built from a :class:`CleanMapConfig` with an explicit ``init``:
+``"random"`` initialises tower and LLM from their configs; ``"pretrained"`` loads
+``vision.pretrained_path`` and ``llm.name_or_path`` strictly (missing, unexpected or mismatched
+keys are errors; nothing falls back to random). LoRA (peft) wraps the LLM; the seed must be set
+before :meth:`CleanMapModel.from_config` so the LoRA init is reproducible.
+
+A saved directory (``save_pretrained``) is self-describing::
+
+    config.json                 the CleanMapConfig ("model_type": "cleanmap_mllm") + "weights"
+    tokenizer/                  the tokenizer (the tiny one included)
+    adapter/                    peft LoRA adapter (+ modules_to_save) and projector.safetensors
+    vision_tower.safetensors    only if the tower was random or trained
+    llm_base/                   only if the base LLM was random (an HF model directory)
+
+A frozen pretrained tower/LLM is referenced by its path, not copied.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Literal
+
+import torch
+from peft import LoraConfig as PeftLoraConfig
+from peft import PeftModel, get_peft_model
+from peft.tuners.tuners_utils import BaseTunerLayer
+from peft.utils import ModulesToSaveWrapper
+from PIL import Image
+from safetensors.torch import load_file, save_file
+from torch import nn
+from transformers import AutoConfig, AutoModelForCausalLM
+
+from .configs import CleanMapConfig, config_from_dict
+from .projector import LinearProjector
+from .template import PromptTokenizer, load_tokenizer, prompt_segments
+from .vision import ImageTransform, create_tower, merge_adjacent_tokens, torch_dtype, tower_geometry, tower_tokens
+
+Init = Literal["random", "pretrained"]
+CONFIG_NAME = "config.json"
+VISION_WEIGHTS = "vision_tower.safetensors"
+PROJECTOR_WEIGHTS = "projector.safetensors"
+
+
+def _check_loading_info(info: dict, source: str) -> None:
+    problems = {k: sorted(map(str, info.get(k) or ())) for k in ("missing_keys", "unexpected_keys", "mismatched_keys")}
+    problems = {k: v for k, v in problems.items() if v}
+    if problems:
+        detail = "; ".join(f"{k}: {', '.join(v[:8])}{' ...' if len(v) > 8 else ''}" for k, v in problems.items())
+        raise ValueError(f"{source}: weights do not match the model ({detail})")
+
+
+def build_llm(cfg: CleanMapConfig, init: Init, source: str | Path | None = None) -> nn.Module:
+    """The base causal LM: random from ``llm.config`` or a strict load from ``source``/``name_or_path``."""
+    dtype = torch_dtype(cfg.llm.dtype)
+    if init == "random":
+        hf_cfg = AutoConfig.for_model(**cfg.llm.config)
+        return AutoModelForCausalLM.from_config(hf_cfg, dtype=dtype, attn_implementation=cfg.llm.attn_implementation)
+    source = source or cfg.llm.name_or_path
+    if not source:
+        raise ValueError("init='pretrained' needs llm.name_or_path (a local directory or hub id); "
+                         "use init='random' for an explicitly random LLM")
+    model, info = AutoModelForCausalLM.from_pretrained(
+        str(source), dtype=dtype, attn_implementation=cfg.llm.attn_implementation, output_loading_info=True)
+    _check_loading_info(info, f"llm {source}")
+    for key, want in cfg.llm.config.items():
+        got = getattr(model.config, key, None)
+        if got != want:
+            raise ValueError(f"llm {source}: config {key} is {got!r} but the architecture says {want!r}")
+    return model
+
+
+def base_state_dict(module: nn.Module, prefix: str = "") -> dict[str, torch.Tensor]:
+    """State dict of a peft-wrapped model's *base* weights, in the unwrapped model's key names.
+
+    Walks the modules: a LoRA layer contributes its base layer, a ``modules_to_save`` wrapper
+    its original module, so the result loads strictly into a fresh base model.
+    """
+    if isinstance(module, ModulesToSaveWrapper):
+        module = module.original_module
+    elif isinstance(module, BaseTunerLayer):
+        module = module.get_base_layer()
+    out = {f"{prefix}{n}": p for n, p in module.named_parameters(recurse=False)}
+    out.update({f"{prefix}{n}": b for n, b in module.named_buffers(recurse=False)
+                if n not in module._non_persistent_buffers_set})
+    for name, child in module.named_children():
+        out.update(base_state_dict(child, f"{prefix}{name}."))
+    return out
+
+
+class CleanMapModel(nn.Module):
+    """Vision tower + linear projector + peft-wrapped causal LM, with its tokenizer and transform.
+
+    Attributes:
+        config: the :class:`CleanMapConfig`.
+        init: ``"random"`` or ``"pretrained"`` (how the base weights were made).
+        vision_tower: the timm tower; ``projector``: :class:`LinearProjector`; ``llm``: the PeftModel.
+        tokenizer: HF tokenizer, pad != eos. ``prompt_tokenizer``: :class:`PromptTokenizer`.
+        image_transform: PIL image (any size/mode) -> (3, S, S) float tensor.
+        num_image_tokens: merged visual tokens per image (paper: 256).
+    """
+
+    def __init__(self, config: CleanMapConfig, init: Init, vision_tower: nn.Module, llm_base: nn.Module,
+                 tokenizer, projector_state: dict | None = None, adapter_dir: str | Path | None = None,
+                 trainable: bool = True):
+        super().__init__()
+        self.config = config
+        self.init = init
+        self.vision_tower = vision_tower
+        self.num_image_tokens, vision_width = tower_geometry(vision_tower, config.vision)
+        hidden = llm_base.config.hidden_size
+        self.projector = LinearProjector(vision_width, hidden, config.projector)
+        if projector_state is not None:
+            self.projector.load_state_dict(projector_state, strict=True)
+        self._check_tokenizer(tokenizer, llm_base)
+        self.tokenizer = tokenizer
+        self.prompt_tokenizer = PromptTokenizer(tokenizer, config.template, self.num_image_tokens)
+        self.image_transform = ImageTransform(vision_tower, config.vision)
+        if adapter_dir is None:
+            lora = config.lora
+            peft_cfg = PeftLoraConfig(r=lora.r, lora_alpha=lora.alpha, lora_dropout=lora.dropout,
+                                      target_modules=list(lora.target_modules),
+                                      modules_to_save=list(lora.modules_to_save) or None,
+                                      bias="none", task_type="CAUSAL_LM")
+            self.llm = get_peft_model(llm_base, peft_cfg)
+        else:
+            self.llm = PeftModel.from_pretrained(llm_base, str(adapter_dir), is_trainable=trainable,
+                                                 strict_adapter_check="error")
+        self.vision_tower.requires_grad_(trainable and not config.vision.frozen)
+        self.projector.requires_grad_(trainable)
+        self.train(trainable)
+
+    # ------------------------------------------------------------------ construction
+    @staticmethod
+    def _check_tokenizer(tokenizer, llm_base: nn.Module) -> None:
+        cfg = llm_base.config
+        if len(tokenizer) > cfg.vocab_size:
+            raise ValueError(f"tokenizer has {len(tokenizer)} tokens but the LLM's vocab_size is {cfg.vocab_size}")
+        for name in ("bos_token_id", "eos_token_id"):
+            want = getattr(cfg, name, None)
+            if want is not None and getattr(tokenizer, name) != want:
+                raise ValueError(f"tokenizer {name} {getattr(tokenizer, name)} differs from the LLM config's {want}")
+
+    @classmethod
+    def from_config(cls, cfg: CleanMapConfig, init: Init = "random") -> CleanMapModel:
+        """Build from an architecture. ``init="random"``: explicit random tower + LLM;
+        ``init="pretrained"``: strict loads of ``vision.pretrained_path`` and ``llm.name_or_path``."""
+        if init not in ("random", "pretrained"):
+            raise ValueError(f"init must be 'random' or 'pretrained', got {init!r}")
+        tower = create_tower(cfg.vision, pretrained=init == "pretrained")
+        llm = build_llm(cfg, init)
+        tokenizer = load_tokenizer(cfg.template, cfg.llm.name_or_path)
+        return cls(cfg, init, tower, llm, tokenizer)
+
+    def save_pretrained(self, directory: str | Path) -> Path:
+        """Write a self-contained model directory (see the module docstring); returns it."""
+        d = Path(directory)
+        d.mkdir(parents=True, exist_ok=True)
+        save_tower = self.init == "random" or not self.config.vision.frozen
+        save_base = self.init == "random"
+        weights = {"vision_tower": VISION_WEIGHTS if save_tower else None,
+                   "llm_base": "llm_base" if save_base else None,
+                   "adapter": "adapter", "projector": f"adapter/{PROJECTOR_WEIGHTS}"}
+        self.llm.save_pretrained(str(d / "adapter"), save_embedding_layers=False)
+        save_file(_plain(self.projector.state_dict()), str(d / "adapter" / PROJECTOR_WEIGHTS))
+        if save_tower:
+            save_file(_plain(self.vision_tower.state_dict()), str(d / VISION_WEIGHTS))
+        if save_base:
+            base = self.llm.get_base_model()
+            (d / "llm_base").mkdir(exist_ok=True)
+            base.config.save_pretrained(str(d / "llm_base"))
+            save_file(_plain(base_state_dict(base)), str(d / "llm_base" / "model.safetensors"),
+                      metadata={"format": "pt"})
+        self.tokenizer.save_pretrained(str(d / "tokenizer"))
+        data = self.config.to_dict()
+        data["weights"] = dict(weights, init=self.init)
+        (d / CONFIG_NAME).write_text(json.dumps(data, indent=2) + "\n")
+        return d
+
+    @classmethod
+    def from_pretrained(cls, directory: str | Path, trainable: bool = False) -> CleanMapModel:
+        """Open a :meth:`save_pretrained` directory (``trainable=False``: eval mode, no grads)."""
+        d = Path(directory)
+        cfg_path = d / CONFIG_NAME
+        if not cfg_path.is_file():
+            raise FileNotFoundError(f"{d}: not a CleanMAP model directory (no {CONFIG_NAME})")
+        try:
+            data = json.loads(cfg_path.read_text())
+        except json.JSONDecodeError as e:
+            raise ValueError(f"{cfg_path}: not valid JSON: {e}") from None
+        weights = data.pop("weights", None)
+        if not isinstance(weights, dict):
+            raise ValueError(f"{cfg_path}: no 'weights' section; was it written by CleanMapModel.save_pretrained?")
+        cfg = config_from_dict(data, str(cfg_path))
+        init = weights.get("init", "pretrained")
+        if weights.get("vision_tower"):
+            tower = create_tower(cfg.vision, pretrained=False)
+            _load_strict(tower, d / weights["vision_tower"])
+        else:
+            tower = create_tower(cfg.vision, pretrained=True)
+        base_dir = d / weights["llm_base"] if weights.get("llm_base") else None
+        llm = build_llm(cfg, "pretrained", source=base_dir)
+        tokenizer = load_tokenizer(cfg.template, cfg.llm.name_or_path, directory=d / "tokenizer")
+        projector_path = d / weights["projector"]
+        if not projector_path.is_file():
+            raise FileNotFoundError(f"{projector_path}: projector weights are missing")
+        return cls(cfg, init, tower, llm, tokenizer, projector_state=load_file(str(projector_path)),
+                   adapter_dir=d / weights["adapter"], trainable=trainable)
+
+    # ------------------------------------------------------------------ behaviour
+    @property
+    def device(self) -> torch.device:
+        return self.projector.proj.weight.device
+
+    def train(self, mode: bool = True):
+        super().train(mode)
+        if self.config.vision.frozen:
+            self.vision_tower.eval()  # a frozen tower never runs dropout / drop-path
+        return self
+
+    def gradient_checkpointing_enable(self) -> None:
+        """Recompute LLM (and a trained tower's) activations in backward to save memory."""
+        self.llm.get_base_model().gradient_checkpointing_enable(
+            gradient_checkpointing_kwargs={"use_reentrant": False})
+        if not self.config.vision.frozen and hasattr(self.vision_tower, "set_grad_checkpointing"):
+            self.vision_tower.set_grad_checkpointing(True)
+
+    def prompt_segments(self, instruction: str) -> tuple[str, str]:
+        """("[INST] <Img>", "</Img> {instruction} [/INST]"): the text before and after the image."""
+        return prompt_segments(self.config.template, instruction)
+
+    def encode_images(self, pixel_values: torch.Tensor) -> torch.Tensor:
+        """(B, 3, S, S) -> (B, N_img, D_llm): tower, drop CLS/prefix, merge 4 adjacent, project."""
+        p = next(self.vision_tower.parameters())
+        with torch.set_grad_enabled(torch.is_grad_enabled() and not self.config.vision.frozen):
+            tokens = tower_tokens(self.vision_tower, pixel_values.to(device=p.device, dtype=p.dtype))
+            merged = merge_adjacent_tokens(tokens, self.config.vision.merge_tokens)  # (B, N/4, 4C)
+        return self.projector(merged)
+
+    def embed_inputs(self, input_ids: torch.Tensor, image_mask: torch.Tensor,
+                     pixel_values: torch.Tensor | None = None,
+                     image_embeds: torch.Tensor | None = None) -> torch.Tensor:
+        """Token embeddings (B, L, D) with the image slots (``image_mask``) replaced by image embeddings."""
+        if (pixel_values is None) == (image_embeds is None):
+            raise ValueError("give exactly one of pixel_values and image_embeds")
+        embeds = self.llm.get_input_embeddings()(input_ids)
+        img = self.encode_images(pixel_values) if image_embeds is None else image_embeds
+        per_row = image_mask.sum(dim=1)
+        if img.shape[0] != input_ids.shape[0] or bool((per_row != img.shape[1]).any()):
+            raise ValueError(f"image slots per row {per_row.tolist()} do not match image embeddings {tuple(img.shape)}")
+        return embeds.masked_scatter(image_mask.unsqueeze(-1).to(embeds.device), img.to(embeds.dtype))
+
+    def tokenize(self, instructions: list[str], answers: list[str] | None = None,
+                 padding_side: str | None = None) -> dict[str, torch.Tensor]:
+        """Token batch (see :meth:`PromptTokenizer.batch`); padding right with answers, else left."""
+        side = padding_side or ("right" if answers is not None else "left")
+        self.tokenizer.padding_side = side
+        return self.prompt_tokenizer.batch(instructions, answers, padding_side=side)
+
+    def pixel_values(self, images: list[Image.Image]) -> torch.Tensor:
+        """PIL images -> (B, 3, S, S) on the model's device."""
+        return torch.stack([self.image_transform(im) for im in images]).to(self.device)
+
+    def build_inputs(self, images: list[Image.Image] | torch.Tensor, instructions: list[str],
+                     answers: list[str] | None = None, padding_side: str | None = None) -> dict[str, torch.Tensor]:
+        """``inputs_embeds``, ``attention_mask``, ``position_ids``, ``labels`` for a batch.
+
+        ``images`` are PIL images or pixel values (B, 3, S, S). Right padding when answers are
+        given (training), left otherwise (batched inference); exactly one BOS; answer + EOS are
+        the only labelled positions.
+        """
+        pixels = images if isinstance(images, torch.Tensor) else self.pixel_values(images)
+        batch = {k: v.to(self.device) for k, v in self.tokenize(instructions, answers, padding_side).items()}
+        embeds = self.embed_inputs(batch["input_ids"], batch["image_mask"], pixel_values=pixels)
+        return {"inputs_embeds": embeds, "attention_mask": batch["attention_mask"],
+                "position_ids": batch["position_ids"], "labels": batch["labels"]}
+
+    def forward(self, pixel_values: torch.Tensor, input_ids: torch.Tensor, attention_mask: torch.Tensor,
+                image_mask: torch.Tensor, labels: torch.Tensor | None = None,
+                position_ids: torch.Tensor | None = None, **llm_kwargs):
+        """Teacher-forced pass; returns the transformers ``CausalLMOutputWithPast`` (``.loss`` when
+        ``labels`` are given: cross-entropy over the answer + EOS tokens only)."""
+        embeds = self.embed_inputs(input_ids, image_mask, pixel_values=pixel_values)
+        return self.llm(inputs_embeds=embeds, attention_mask=attention_mask, position_ids=position_ids,
+                        labels=labels, **llm_kwargs)
+
+    def trainable_parameter_names(self) -> list[str]:
+        return [n for n, p in self.named_parameters() if p.requires_grad]
+
+
+def _plain(state: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    return {k: v.detach().contiguous().cpu() for k, v in state.items()}
+
+
+def _load_strict(module: nn.Module, path: Path) -> None:
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: weights file is missing")
+    try:
+        state = load_file(str(path))
+    except Exception as e:
+        raise ValueError(f"{path}: cannot read safetensors: {e}") from None
+    try:
+        module.load_state_dict(state, strict=True)
+    except RuntimeError as e:
+        raise ValueError(f"{path}: weights do not match the model: {e}") from None

@@ -1,0 +1,111 @@
+"""The vision tower and its preprocessing (SPEC section 6, MiniGPT-v2's visual front end).
+
+``timm.create_model`` builds the tower (paper: EVA ViT-g/14 at 448 px, position embeddings
+interpolated by timm's checkpoint filter when 224-px weights load at 448). Its tokens are read
+from ``forward_features``: a ViT gives (B, prefix + N, C) and the CLS/prefix tokens are dropped;
+a conv net gives a feature map (B, C, H, W) that is flattened to (B, H*W, C) in raster order.
+Then every ``merge_tokens`` adjacent tokens are concatenated: (B, N, C) -> (B, N/4, 4C).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import timm
+import torch
+from PIL import Image
+from torch import nn
+
+from .configs import VisionConfig
+
+
+def torch_dtype(name: str) -> torch.dtype:
+    return {"float32": torch.float32, "bfloat16": torch.bfloat16, "float16": torch.float16}[name]
+
+
+def create_tower(cfg: VisionConfig, pretrained: bool) -> nn.Module:
+    """A timm tower without classifier head; random init or a strict load of ``pretrained_path``.
+
+    Missing or unexpected keys raise ``ValueError`` naming the file; nothing is downloaded.
+    """
+    kwargs = dict(cfg.timm_kwargs, num_classes=0)
+    if not pretrained:
+        tower = timm.create_model(cfg.model_name, pretrained=False, **kwargs)
+    else:
+        if not cfg.pretrained_path:
+            raise ValueError("init='pretrained' needs vision.pretrained_path (a local weights file); "
+                             "use init='random' for an explicitly random tower")
+        path = Path(cfg.pretrained_path)
+        if not path.is_file():
+            raise FileNotFoundError(f"vision.pretrained_path {path}: no such file")
+        try:
+            state = timm.models.load_state_dict(str(path))
+        except Exception as e:  # corrupt or foreign file
+            raise ValueError(f"vision.pretrained_path {path}: cannot read weights: {e}") from None
+        state = {k: v for k, v in state.items() if not any(k.startswith(p) for p in cfg.drop_keys)}
+        # The state dict goes through timm's own loader so the architecture's checkpoint filter
+        # (format conversion, position-embedding interpolation) runs; num_classes/classifier
+        # are overlaid so timm keeps the load strict instead of silently dropping a head.
+        overlay = {"state_dict": state, "source": "", "num_classes": 0, "classifier": None}
+        try:
+            tower = timm.create_model(cfg.model_name, pretrained=True, pretrained_cfg_overlay=overlay,
+                                      pretrained_strict=True, **kwargs)
+        except RuntimeError as e:
+            raise ValueError(f"vision.pretrained_path {path}: weights do not match {cfg.model_name} "
+                             f"(missing or unexpected keys): {e}") from None
+    return tower.to(torch_dtype(cfg.dtype))
+
+
+def tower_tokens(tower: nn.Module, pixel_values: torch.Tensor) -> torch.Tensor:
+    """(B, 3, H, W) -> patch tokens (B, N, C), CLS/prefix tokens dropped, feature maps flattened."""
+    feats = tower.forward_features(pixel_values)
+    if feats.ndim == 4:  # conv feature map (B, C, H, W) -> (B, H*W, C)
+        return feats.flatten(2).transpose(1, 2)
+    if feats.ndim == 3:  # ViT tokens (B, prefix + N, C)
+        return feats[:, getattr(tower, "num_prefix_tokens", 0):]
+    raise ValueError(f"vision tower returned features of shape {tuple(feats.shape)}; expected 3 or 4 dims")
+
+
+def merge_adjacent_tokens(tokens: torch.Tensor, merge: int) -> torch.Tensor:
+    """(B, N, C) -> (B, N / merge, merge * C): concatenate ``merge`` consecutive tokens (MiniGPT-v2)."""
+    b, n, c = tokens.shape
+    if n % merge:
+        raise ValueError(f"{n} visual tokens cannot be merged in groups of {merge}; change image_size")
+    return tokens.reshape(b, n // merge, merge * c)
+
+
+def tower_geometry(tower: nn.Module, cfg: VisionConfig) -> tuple[int, int]:
+    """(merged tokens per image, merged width) from one zero image (works on the meta device).
+
+    Runs in eval mode (restored afterwards) so batch-norm statistics are not touched.
+    """
+    p = next(tower.parameters())
+    x = torch.zeros(1, 3, cfg.image_size, cfg.image_size, dtype=p.dtype, device=p.device)
+    was_training = tower.training
+    tower.eval()
+    with torch.no_grad():
+        merged = merge_adjacent_tokens(tower_tokens(tower, x), cfg.merge_tokens)
+    tower.train(was_training)
+    return merged.shape[1], merged.shape[2]
+
+
+class ImageTransform:
+    """PIL image of any size/mode -> float tensor (3, S, S), normalised with the tower's mean/std.
+
+    Built from timm's data config of the tower (``resolve_model_data_config``) with the input
+    size of the architecture; picklable, so data-loader workers can use it.
+    """
+
+    def __init__(self, tower: nn.Module, cfg: VisionConfig):
+        data_cfg = timm.data.resolve_model_data_config(tower)
+        data_cfg.update(input_size=(3, cfg.image_size, cfg.image_size), crop_pct=1.0, crop_mode=cfg.crop_mode)
+        self.data_config = data_cfg
+        self.transform = timm.data.create_transform(**data_cfg, is_training=False)
+
+    def __call__(self, image: Image.Image) -> torch.Tensor:
+        if not isinstance(image, Image.Image):
+            raise TypeError(f"image_transform expects a PIL.Image, got {type(image).__name__}")
+        return self.transform(image.convert("RGB"))
+
+    def __repr__(self) -> str:
+        return f"ImageTransform({self.data_config})"

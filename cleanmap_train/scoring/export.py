@@ -1,0 +1,212 @@
+"""``export_checkpoint``: a training checkpoint -> a self-contained, verified model directory (issue 5.4).
+
+The exported directory holds ``config.json`` (with ``model_type``), safetensors weights of the
+tower, projector and LLM (base + LoRA adapter, or the merged LLM with ``merge_lora``), the
+tokenizer and ``scoring_config.json``; ``Scorer.from_pretrained(DIR)`` needs nothing else (a
+pretrained tower / LLM that the checkpoint only referenced by path is copied in).
+
+Merging uses peft's ``merge_and_unload`` and is refused on a quantized base (merging into
+quantized weights would round them). After writing, a fixed probe batch is scored with the
+original checkpoint and with the export, both in float32; any answer probability or C_L that
+differs by more than the tolerance (1e-4) fails the export and nothing is left at ``out``. The
+directory is written beside ``out`` first and moved into place only after the check passes.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+from PIL import Image
+from safetensors.torch import save_file
+
+from .loaders import CONFIG_NAME, MERGED_PROJECTOR, open_mllm, read_model_config
+from .scorer import Scorer
+from .settings import ScoringConfig
+
+EXPORT_INFO_NAME = "export_info.json"
+PARITY_TOLERANCE = 1e-4
+PROBE_SEED = 0
+
+
+class ExportError(ValueError):
+    """The checkpoint cannot be exported as asked (missing, quantized base with merge, ...)."""
+
+
+class ExportParityError(ExportError):
+    """The exported model's distributions differ from the checkpoint's beyond the tolerance."""
+
+
+def probe_images(n: int = 4, seed: int = PROBE_SEED) -> list[Image.Image]:
+    """A fixed, synthetic probe batch: road-like frames (grey road, lane stripes, noise), 160x120.
+
+    Deterministic for a seed; used only to compare two models, never as a result.
+    """
+    rng = np.random.default_rng(seed)
+    images = []
+    for i in range(n):
+        h, w = 120, 160
+        img = np.zeros((h, w, 3), dtype=np.float64)
+        img[: h // 3] = rng.uniform(120, 230, size=3)  # sky
+        img[h // 3:] = rng.uniform(40, 120)  # road
+        for x0 in (w // 4, w // 2, 3 * w // 4):
+            xs = (x0 + (np.arange(h // 3, h) - h // 3) * (x0 - w / 2) / h).astype(int)
+            for y, x in zip(range(h // 3, h), xs, strict=True):
+                if (y // 8 + i) % 2 == 0 or x0 == w // 4:
+                    img[y, max(x - 1, 0):x + 2] = 235
+        img += rng.normal(0, 6 + 8 * i, size=img.shape)
+        images.append(Image.fromarray(np.clip(img, 0, 255).astype(np.uint8)))
+    return images
+
+
+def resolve_checkpoint(path: str | Path) -> Path:
+    """``RUN/checkpoint-N`` (model under ``model/``), ``RUN/final`` or a model directory -> the model dir."""
+    p = Path(path)
+    if not p.exists():
+        raise ExportError(f"{p}: no such checkpoint")
+    for cand in (p, p / "model"):
+        if (cand / CONFIG_NAME).is_file():
+            return cand
+    raise ExportError(f"{p}: no {CONFIG_NAME} here or in {p / 'model'}; not a checkpoint or model directory")
+
+
+def is_quantized(llm) -> bool:
+    """True when the (possibly peft-wrapped) LLM holds quantized base weights."""
+    base = llm.get_base_model() if hasattr(llm, "get_base_model") else llm
+    if getattr(base, "is_loaded_in_8bit", False) or getattr(base, "is_loaded_in_4bit", False):
+        return True
+    if getattr(base, "is_quantized", False) or getattr(base, "hf_quantizer", None) is not None:
+        return True
+    return getattr(getattr(base, "config", None), "quantization_config", None) is not None
+
+
+def _plain(state: dict) -> dict:
+    return {k: v.detach().contiguous().cpu() for k, v in state.items()}
+
+
+def _complete_weights(model, directory: Path) -> None:
+    """Copy into ``directory`` the tower / base LLM that ``save_pretrained`` only referenced by path."""
+    from ..model.mllm import VISION_WEIGHTS, base_state_dict
+
+    cfg_path = directory / CONFIG_NAME
+    data = json.loads(cfg_path.read_text())
+    weights = data["weights"]
+    if not weights.get("vision_tower"):
+        save_file(_plain(model.vision_tower.state_dict()), str(directory / VISION_WEIGHTS))
+        weights["vision_tower"] = VISION_WEIGHTS
+    if not weights.get("llm_base"):
+        base = model.llm.get_base_model()
+        (directory / "llm_base").mkdir(exist_ok=True)
+        base.config.save_pretrained(str(directory / "llm_base"))
+        save_file(_plain(base_state_dict(base)), str(directory / "llm_base" / "model.safetensors"),
+                  metadata={"format": "pt"})
+        weights["llm_base"] = "llm_base"
+    cfg_path.write_text(json.dumps(data, indent=2) + "\n")
+
+
+def _save_merged(model, directory: Path) -> None:
+    """Merge LoRA into the base (peft ``merge_and_unload``) and write the adapter-free directory."""
+    from ..model.mllm import VISION_WEIGHTS
+
+    merged = model.llm.merge_and_unload()
+    directory.mkdir(parents=True, exist_ok=True)
+    merged.save_pretrained(str(directory / "llm_base"))
+    save_file(_plain(model.vision_tower.state_dict()), str(directory / VISION_WEIGHTS))
+    save_file(_plain(model.projector.state_dict()), str(directory / MERGED_PROJECTOR))
+    model.tokenizer.save_pretrained(str(directory / "tokenizer"))
+    data = model.config.to_dict()
+    data["weights"] = {"vision_tower": VISION_WEIGHTS, "llm_base": "llm_base", "adapter": None,
+                       "projector": MERGED_PROJECTOR, "init": model.init, "lora_merged": True}
+    (directory / CONFIG_NAME).write_text(json.dumps(data, indent=2) + "\n")
+
+
+def _check_self_contained(directory: Path) -> list[str]:
+    """Weight files of the export; raises if any is not safetensors or the config lacks model_type."""
+    read_model_config(directory)
+    files = [p for p in directory.rglob("*") if p.is_file()]
+    pickled = [str(p.relative_to(directory)) for p in files if p.suffix in (".bin", ".pt", ".pth", ".ckpt")]
+    if pickled:
+        raise ExportError(f"{directory}: export holds non-safetensors weights {pickled}")
+    if not (directory / "tokenizer").is_dir():
+        raise ExportError(f"{directory}: export has no tokenizer/")
+    return sorted(str(p.relative_to(directory)) for p in files if p.suffix == ".safetensors")
+
+
+def _probe_distributions(scorer: Scorer, images) -> tuple[dict, np.ndarray]:
+    return scorer.distributions(scorer.pixel_values(images))
+
+
+def export_checkpoint(checkpoint: str | Path, out: str | Path, *, merge_lora: bool = False,
+                      scoring_config: ScoringConfig | None = None, overwrite: bool = False,
+                      tolerance: float = PARITY_TOLERANCE, device: str | None = None) -> dict:
+    """Export ``checkpoint`` to ``out`` and verify parity on the probe batch.
+
+    Args:
+        checkpoint: ``RUN/checkpoint-N``, ``RUN/final`` or any model directory.
+        out: the directory to create (must not exist unless ``overwrite``).
+        merge_lora: merge LoRA into the LLM (peft ``merge_and_unload``); refused on a quantized base.
+        scoring_config: stored as ``scoring_config.json``; default: the checkpoint's own, else defaults.
+        tolerance: the largest allowed |delta p| on the probe batch (float32).
+        device: where the parity check runs (default: the scoring config's device).
+    Returns:
+        the report also written to ``export_info.json``.
+    Raises:
+        ExportError / ExportParityError; on failure nothing is left at ``out``.
+    """
+    src = resolve_checkpoint(checkpoint)
+    out = Path(out)
+    if out.exists() and any(out.iterdir()) and not overwrite:
+        raise ExportError(f"{out}: exists and is not empty (pass overwrite / --force to replace it)")
+    config = scoring_config or ScoringConfig.for_directory(src)
+    parity_cfg = dataclasses.replace(config, factors_set="all", weights={}, dtype="float32")
+    images = probe_images()
+
+    # 1. the reference: the checkpoint as it is, scored in float32
+    reference = _probe_distributions(Scorer(open_mllm(src), parity_cfg, device=device), images)
+
+    # 2. write the export beside ``out`` from a fresh copy in its own dtypes
+    model = open_mllm(src)
+    if merge_lora and is_quantized(model.llm):
+        raise ExportError(f"{src}: the base LLM is quantized; merging LoRA into quantized weights is refused "
+                          "(export without --merge-lora)")
+    if merge_lora and not hasattr(model.llm, "merge_and_unload"):
+        raise ExportError(f"{src}: the LLM has no LoRA adapter to merge (already merged?)")
+    tmp = out.with_name(out.name + ".export-tmp")
+    shutil.rmtree(tmp, ignore_errors=True)
+    try:
+        if merge_lora:
+            _save_merged(model, tmp)
+        else:
+            model.save_pretrained(tmp)
+            _complete_weights(model, tmp)
+        del model
+        config.save(tmp)
+        weight_files = _check_self_contained(tmp)
+
+        # 3. the export, opened the way users open it, scored in float32
+        exported = _probe_distributions(Scorer.from_pretrained(tmp, config=parity_cfg, device=device), images)
+        deltas = {k: float(np.abs(exported[0][k] - reference[0][k]).max()) for k in reference[0]}
+        delta_c_l = float(np.abs(exported[1] - reference[1]).max())
+        max_delta = max(max(deltas.values()), delta_c_l)
+        report = {
+            "checkpoint": str(src), "out": str(out), "merge_lora": merge_lora,
+            "weights": weight_files, "scoring_config": dataclasses.asdict(config),
+            "parity": {"probe": f"{len(images)} synthetic road-like images (probe_images, seed {PROBE_SEED})",
+                       "dtype": "float32", "tolerance": tolerance, "max_abs_delta_p": max(deltas.values()),
+                       "max_abs_delta_c_l": delta_c_l, "per_factor": deltas, "passed": max_delta <= tolerance},
+        }
+        if max_delta > tolerance:
+            raise ExportParityError(f"export of {src} differs from the checkpoint on the probe batch: "
+                                    f"max |delta p| = {max(deltas.values()):.3g}, |delta C_L| = {delta_c_l:.3g} "
+                                    f"> {tolerance:g}; nothing was written to {out}")
+        (tmp / EXPORT_INFO_NAME).write_text(json.dumps(report, indent=2) + "\n")
+        if out.exists():
+            shutil.rmtree(out)
+        tmp.rename(out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return report

@@ -1,0 +1,126 @@
+"""Which scorer opens a model directory: a registry keyed by ``config.json``'s ``model_type``.
+
+``Scorer.from_pretrained(dir)`` and ``cleanmap score --model DIR`` read ``model_type`` and call
+the loader registered for it. The MLLM (``cleanmap_mllm``) is registered here; another package
+(e.g. a distilled vision-only student, ``cleanmap_student``) registers its own loader with
+:func:`register_scorer` when it is imported. A loader takes ``(directory, config, device)`` and
+returns an object with ``config`` (a :class:`ScoringConfig`) and ``score_images(images) -> rows``
+(rows as built by :func:`cleanmap_train.scoring.rows.score_rows`).
+
+A directory exported with ``--merge-lora`` holds the merged LLM and ``"adapter": null``; until
+the model package opens such directories itself (docs/requests-for-model.md, item 1),
+:func:`open_mllm` builds that model here from the model package's own parts.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from .settings import ScoringConfig
+
+ScorerLoader = Callable[[Path, ScoringConfig, Any], Any]
+CONFIG_NAME = "config.json"
+MLLM_MODEL_TYPE = "cleanmap_mllm"
+#: Where an export without an adapter keeps the projector weights.
+MERGED_PROJECTOR = "projector.safetensors"
+
+_LOADERS: dict[str, ScorerLoader] = {}
+
+
+def register_scorer(model_type: str, loader: ScorerLoader, *, replace: bool = False) -> None:
+    """Make ``Scorer.from_pretrained`` open directories whose ``model_type`` is ``model_type``."""
+    if model_type in _LOADERS and _LOADERS[model_type] is not loader and not replace:
+        raise ValueError(f"a scorer loader for model_type {model_type!r} is already registered")
+    _LOADERS[model_type] = loader
+
+
+def registered_model_types() -> tuple[str, ...]:
+    return tuple(sorted(_LOADERS))
+
+
+def read_model_config(directory: str | Path) -> dict:
+    """``config.json`` of a model directory (errors name the file)."""
+    d = Path(directory)
+    path = d / CONFIG_NAME
+    if not d.is_dir():
+        raise FileNotFoundError(f"{d}: no such model directory")
+    if not path.is_file():
+        raise FileNotFoundError(f"{d}: not a model directory (no {CONFIG_NAME})")
+    try:
+        data = json.loads(path.read_text())
+    except json.JSONDecodeError as e:
+        raise ValueError(f"{path}: not valid JSON: {e}") from None
+    if not isinstance(data, dict) or not isinstance(data.get("model_type"), str):
+        raise ValueError(f"{path}: no 'model_type'; cannot tell which scorer opens it")
+    return data
+
+
+def load_scorer(directory: str | Path, config: ScoringConfig | None = None, device=None):
+    """Open ``directory`` with the loader of its ``model_type``.
+
+    ``config`` defaults to the directory's ``scoring_config.json`` (or the paper's defaults).
+    """
+    d = Path(directory)
+    model_type = read_model_config(d)["model_type"]
+    if model_type not in _LOADERS:
+        raise ValueError(f"{d / CONFIG_NAME}: no scorer registered for model_type {model_type!r} "
+                         f"(registered: {', '.join(registered_model_types())}); the package that defines "
+                         "it must call cleanmap_train.scoring.register_scorer when imported")
+    return _LOADERS[model_type](d, config or ScoringConfig.for_directory(d), device)
+
+
+def open_mllm(directory: str | Path):
+    """A :class:`~cleanmap_train.model.CleanMapModel` from its directory, merged exports included."""
+    from ..model import CleanMapModel
+
+    d = Path(directory)
+    data = read_model_config(d)
+    weights = data.get("weights")
+    if not isinstance(weights, dict) or weights.get("adapter") is not None:
+        return CleanMapModel.from_pretrained(d)
+    return _open_merged(d, data)
+
+
+def _open_merged(d: Path, data: dict):
+    """A merged-LoRA export: base weights = merged weights, no adapter (LLM without peft)."""
+    from safetensors.torch import load_file
+
+    from ..model import CleanMapModel
+    from ..model.configs import config_from_dict
+    from ..model.mllm import build_llm
+    from ..model.template import load_tokenizer
+    from ..model.vision import create_tower
+
+    data = dict(data)
+    weights = data.pop("weights")
+    cfg = config_from_dict(data, str(d / CONFIG_NAME))
+    files = {"vision tower": d / str(weights.get("vision_tower")), "LLM": d / str(weights.get("llm_base")),
+             "projector": d / str(weights.get("projector"))}
+    for what, path in files.items():
+        if not path.exists():
+            raise FileNotFoundError(f"{path}: {what} weights of the merged export are missing")
+    tower = create_tower(cfg.vision, pretrained=False)
+    try:
+        tower.load_state_dict(load_file(str(files["vision tower"])), strict=True)
+    except RuntimeError as e:
+        raise ValueError(f"{files['vision tower']}: weights do not match the tower: {e}") from None
+    llm = build_llm(cfg, "pretrained", source=files["LLM"])
+    tokenizer = load_tokenizer(cfg.template, None, directory=d / "tokenizer")
+    # CleanMapModel always wraps its LLM in LoRA; a fresh LoRA is removed again with peft's
+    # unload() (no merge), leaving exactly the merged weights that were loaded.
+    model = CleanMapModel(cfg, weights.get("init", "pretrained"), tower, llm, tokenizer,
+                          projector_state=load_file(str(files["projector"])), trainable=False)
+    model.llm = model.llm.unload()
+    return model.eval()
+
+
+def _load_mllm_scorer(directory: Path, config: ScoringConfig, device):
+    from .scorer import Scorer
+
+    return Scorer(open_mllm(directory), config, device=device)
+
+
+register_scorer(MLLM_MODEL_TYPE, _load_mllm_scorer)

@@ -1,0 +1,192 @@
+"""The Scorer: exact score distributions with one vision pass and one shared prefix (SPEC 4-5).
+
+Per batch of images (all of one size after ``image_transform``, so no padding is needed):
+
+1. one vision pass: ``model.encode_images`` -> (B, N_img, D);
+2. one prefix pass: ``BOS "[INST] <Img>" + image`` into a transformers ``DynamicCache``;
+3. one packed pass against that cache: the suffix of every scored prompt plus its candidate-trie
+   tokens (:mod:`.packing`), reading the logits only where they are needed (``logits_to_keep``);
+4. whole-sequence log-probabilities of the 11 answers per prompt (:mod:`.candidates`), softmax
+   over them (``confidence.score_distribution``), C_L = sigmoid(logit of "clear") after the
+   lane-clarity prompt (``confidence.lane_clarity``), then the row (:mod:`.rows`).
+
+``Scorer.from_pretrained(dir)`` opens any registered model type (:mod:`.loaders`).
+"""
+
+from __future__ import annotations
+
+import inspect
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+import torch
+from transformers import DynamicCache
+
+from .. import confidence as conf
+from ..factors import FACTORS, LANE_CLARITY_PROMPT
+from .candidates import CandidateTree, answer_sequences, lane_clarity_token
+from .packing import LANE_CLARITY_TASK, PackedPrompts, PromptBlock
+from .rows import score_rows
+from .settings import ScoringConfig
+
+_DTYPES = {"float32": torch.float32, "bfloat16": torch.bfloat16, "float16": torch.float16}
+#: Attention backends that take the custom 4D (tree) mask of the packed pass.
+MASKED_ATTENTION = ("sdpa", "eager")
+
+
+def resolve_device(name: str) -> torch.device:
+    """``auto`` -> cuda if available else cpu; anything else as given."""
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    return torch.device(name)
+
+
+def _base_model(llm):
+    return llm.get_base_model() if hasattr(llm, "get_base_model") else llm
+
+
+def _cache_kwarg(llm) -> str:
+    """The keyword the causal LM takes its KV cache by (``cache`` in transformers 5, else the old name)."""
+    return "cache" if "cache" in inspect.signature(_base_model(llm).forward).parameters else "past_key_values"
+
+
+def prompt_blocks(model, factor_keys: Sequence[str]) -> tuple[list[int], list[PromptBlock]]:
+    """(prefix ids, blocks) for the factor prompts and the lane-clarity prompt, via the model's template.
+
+    Every answer's ids are ``sequence(prompt, answer) - sequence(prompt)`` as the model's own
+    :class:`PromptTokenizer` builds training sequences, so scoring reads exactly the labels the
+    model was trained on.
+    """
+    pt = model.prompt_tokenizer
+    eos = model.tokenizer.eos_token_id
+    prefix, blocks = None, []
+    tasks = [(k, FACTORS[k].prompt) for k in factor_keys] + [(LANE_CLARITY_TASK, LANE_CLARITY_PROMPT)]
+    for task, instruction in tasks:
+        tokens = pt.prompt_tokens(instruction)
+        if prefix is None:
+            prefix = list(tokens.prefix)
+        elif list(tokens.prefix) != prefix:
+            raise ValueError(f"prompt {task!r}: the text before the image differs between prompts; "
+                             "the template must put {instruction} after the image")
+
+        def encode(answer, _q=instruction):
+            return pt.sequence(_q, answer)[0]
+
+        if task == LANE_CLARITY_TASK:
+            blocks.append(PromptBlock(task, tuple(tokens.suffix), clear_token=lane_clarity_token(encode)))
+        else:
+            tree = CandidateTree.build(answer_sequences(encode, eos))
+            blocks.append(PromptBlock(task, tuple(tokens.suffix), tree=tree))
+    return prefix, blocks
+
+
+class Scorer:
+    """Scores road images with a :class:`~cleanmap_train.model.CleanMapModel` (SPEC 4-5).
+
+    Args:
+        model: the MLLM (``tokenizer``, ``prompt_tokenizer``, ``encode_images``, ``llm``,
+            ``pixel_values``).
+        config: the :class:`ScoringConfig` (default: the paper's settings).
+        device: overrides ``config.device``.
+    """
+
+    def __init__(self, model, config: ScoringConfig | None = None, device: str | torch.device | None = None):
+        self.config = config or ScoringConfig()
+        self.device = torch.device(device) if device is not None else resolve_device(self.config.device)
+        model = model.to(self.device)
+        if self.config.dtype != "auto":
+            model = model.to(_DTYPES[self.config.dtype])
+        self.model = model.eval()
+        impl = getattr(_base_model(model.llm).config, "_attn_implementation", "eager")
+        if impl not in MASKED_ATTENTION:
+            raise ValueError(f"attention backend {impl!r} cannot take the packed prompts' 4D mask; "
+                             f"load the LLM with attn_implementation in {MASKED_ATTENTION}")
+        self.prefix_ids, blocks = prompt_blocks(model, self.config.factor_keys)
+        self.packed = PackedPrompts.build(blocks)
+        self._cache_kw = _cache_kwarg(model.llm)
+        self._embed = model.llm.get_input_embeddings()
+
+    @classmethod
+    def from_pretrained(cls, directory: str | Path, config: ScoringConfig | None = None, **kwargs):
+        """Open a model directory by its ``config.json`` ``model_type`` (see :mod:`.loaders`)."""
+        from .loaders import load_scorer
+
+        return load_scorer(directory, config=config, **kwargs)
+
+    # ------------------------------------------------------------------ passes
+    @property
+    def compute_dtype(self) -> torch.dtype:
+        return self._embed.weight.dtype
+
+    def vision_pass(self, pixel_values: torch.Tensor) -> torch.Tensor:
+        """(B, 3, S, S) -> image embeddings (B, N_img, D) in the LLM's dtype."""
+        return self.model.encode_images(pixel_values.to(self.device)).to(self.compute_dtype)
+
+    def prefix_pass(self, image_embeds: torch.Tensor) -> DynamicCache:
+        """Run ``BOS "[INST] <Img>" + image`` once; returns its KV cache (B rows)."""
+        b = image_embeds.shape[0]
+        ids = torch.tensor(self.prefix_ids, device=self.device)
+        x = torch.cat([self._embed(ids)[None].expand(b, -1, -1), image_embeds], dim=1)
+        cache = DynamicCache()
+        pos = torch.arange(x.shape[1], device=self.device)[None].expand(b, -1)
+        self.model.llm(inputs_embeds=x, position_ids=pos, use_cache=True, logits_to_keep=1,
+                       **{self._cache_kw: cache})
+        return cache
+
+    def packed_pass(self, cache: DynamicCache, batch: int) -> torch.Tensor:
+        """All prompts' suffix + candidate tokens against ``cache``; returns the read logits (B, K, V)."""
+        prefix_len = cache.get_seq_length()
+        p = self.packed
+        x = self._embed(p.input_ids.to(self.device))[None].expand(batch, -1, -1)
+        out = self.model.llm(
+            inputs_embeds=x,
+            attention_mask=p.attention_mask(prefix_len, batch, self.compute_dtype, self.device),
+            position_ids=p.position_ids(prefix_len, batch, self.device),
+            use_cache=True, logits_to_keep=p.read_index.to(self.device), **{self._cache_kw: cache})
+        return out.logits
+
+    @torch.inference_mode()
+    def answer_log_probs(self, pixel_values: torch.Tensor) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
+        """Whole-sequence log P(answer) per prompt and the "clear" logit.
+
+        Returns ``({factor key: (B, 11) float32}, (B,) float32 logit of "clear")``.
+        """
+        image_embeds = self.vision_pass(pixel_values)
+        b = image_embeds.shape[0]
+        logits = self.packed_pass(self.prefix_pass(image_embeds), b).float()
+        log_probs = torch.log_softmax(logits, dim=-1)
+        seq_lp, clear = {}, None
+        for block, sl in zip(self.packed.blocks, self.packed.read_slices, strict=True):
+            if block.tree is None:
+                clear = logits[:, sl.start, block.clear_token]
+            else:
+                seq_lp[block.task] = block.tree.sequence_log_probs(log_probs[:, sl])
+        return seq_lp, clear
+
+    def distributions(self, pixel_values: torch.Tensor) -> tuple[dict[str, np.ndarray], np.ndarray]:
+        """``({factor key: (B, 11) P(answer = i)}, (B,) C_L)`` as float64 numpy arrays."""
+        seq_lp, clear = self.answer_log_probs(pixel_values)
+        probs = {k: conf.score_distribution(v.double()).cpu().numpy() for k, v in seq_lp.items()}
+        return probs, conf.lane_clarity(clear.double()).cpu().numpy()
+
+    # ------------------------------------------------------------------ rows
+    def score_pixel_values(self, pixel_values: torch.Tensor) -> list[dict]:
+        """Rows (without ``id``) for a (B, 3, S, S) batch, in batches of ``config.batch_size``."""
+        rows = []
+        for start in range(0, pixel_values.shape[0], self.config.batch_size):
+            probs, c_l = self.distributions(pixel_values[start:start + self.config.batch_size])
+            rows.extend(score_rows(probs, c_l, self.config))
+        return rows
+
+    def score_images(self, images: list) -> list[dict]:
+        """Rows (without ``id``) for PIL images of any size and mode."""
+        rows = []
+        for start in range(0, len(images), self.config.batch_size):
+            chunk = images[start:start + self.config.batch_size]
+            rows.extend(self.score_pixel_values(self.pixel_values(chunk)))
+        return rows
+
+    def pixel_values(self, images: list) -> torch.Tensor:
+        """PIL images -> (B, 3, S, S) on the scorer's device (the model's own transform)."""
+        return torch.stack([self.model.image_transform(im) for im in images]).to(self.device)

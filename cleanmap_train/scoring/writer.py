@@ -1,0 +1,178 @@
+"""Restartable output of ``cleanmap score``: JSONL journals, resume by id, shard merge (issue 5.3).
+
+Rows are appended to a JSONL *journal* and flushed to disk after every batch, so a killed run
+keeps every finished batch; at most the one line being written is cut short, and it is dropped
+(and its image scored again) on the next start. A re-run reads the ids already written (the
+output file and any shard journals) and skips them, so no id is ever written twice.
+
+* One process writing JSONL: the journal is the output file itself.
+* Parquet output, or several processes (``accelerate launch``): process i of n writes
+  ``FILE.shard-i-of-n.jsonl``; at the end the main process merges the output file's rows and
+  every shard journal into FILE (JSONL or Parquet, by FILE's suffix), then removes the shards.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Iterable
+from pathlib import Path
+
+SHARD_GLOB = ".shard-*-of-*.jsonl"
+#: The columns of a written row, in order; error rows have only ``id`` and ``error``.
+ROW_COLUMNS = ("id", "factors", "distributions", "c_l", "visibility", "gcs", "dpcs", "error")
+
+
+class OutputError(ValueError):
+    """The output file (or a shard journal) is not something this writer wrote."""
+
+
+def is_parquet(path: str | Path) -> bool:
+    return Path(path).suffix.lower() == ".parquet"
+
+
+def journal_path(out: str | Path, process_index: int = 0, num_processes: int = 1) -> Path:
+    """Where process ``process_index`` of ``num_processes`` appends its rows."""
+    out = Path(out)
+    if num_processes == 1 and not is_parquet(out):
+        return out
+    return out.with_name(f"{out.name}.shard-{process_index:05d}-of-{num_processes:05d}.jsonl")
+
+
+def shard_paths(out: str | Path) -> list[Path]:
+    """All shard journals of ``out`` left by any run (any process count)."""
+    out = Path(out)
+    return sorted(out.parent.glob(out.name + SHARD_GLOB)) if out.parent.is_dir() else []
+
+
+def read_jsonl(path: str | Path) -> list[dict]:
+    """Rows of a JSONL journal. A cut-short last line (a killed write) is ignored; any other bad
+    line is an :class:`OutputError` naming the file and line."""
+    p = Path(path)
+    if not p.is_file():
+        return []
+    data = p.read_bytes()
+    complete = data[: data.rfind(b"\n") + 1]
+    rows = []
+    for n, line in enumerate(complete.decode("utf-8", errors="replace").splitlines(), 1):
+        if not line.strip():
+            continue
+        try:
+            row = json.loads(line)
+        except json.JSONDecodeError as e:
+            raise OutputError(f"{p} line {n}: not a JSON row ({e}); is this a `cleanmap score` output?") from None
+        if not isinstance(row, dict) or not isinstance(row.get("id"), str):
+            raise OutputError(f"{p} line {n}: a row needs a string 'id'")
+        rows.append(row)
+    return rows
+
+
+def read_rows(path: str | Path) -> list[dict]:
+    """Rows of a finished output file (JSONL or Parquet); error rows have ``error`` set."""
+    p = Path(path)
+    if not is_parquet(p):
+        return read_jsonl(p)
+    if not p.is_file():
+        return []
+    import pyarrow.parquet as pq
+
+    try:
+        table = pq.read_table(p)
+    except Exception as e:  # pyarrow raises several types for a corrupt file
+        raise OutputError(f"{p}: cannot read Parquet: {e}") from None
+    if "id" not in table.column_names:
+        raise OutputError(f"{p}: no 'id' column; is this a `cleanmap score` output?")
+    return [{k: v for k, v in row.items() if v is not None} for row in table.to_pylist()]
+
+
+def scan_output(out: str | Path) -> tuple[set[str], tuple[str, ...] | None]:
+    """Ids already written for ``out`` (its own rows plus every shard journal's), and the factor
+    keys of the first scored row (None when there is none)."""
+    ids: set[str] = set()
+    factor_keys = None
+    for rows in [read_rows(out), *(read_jsonl(s) for s in shard_paths(out))]:
+        for row in rows:
+            ids.add(row["id"])
+            if factor_keys is None and isinstance(row.get("factors"), dict):
+                factor_keys = tuple(sorted(row["factors"]))
+    return ids, factor_keys
+
+
+class JournalWriter:
+    """Appends rows to one JSONL journal, durably, one batch at a time."""
+
+    def __init__(self, path: str | Path):
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._repair()
+        self._file = open(self.path, "ab")  # noqa: SIM115 - closed in close()
+
+    def _repair(self) -> None:
+        """Cut a partial last line (left by a killed write) so appends start on a fresh line."""
+        if not self.path.is_file():
+            return
+        data = self.path.read_bytes()
+        keep = data.rfind(b"\n") + 1
+        if keep != len(data):
+            with open(self.path, "r+b") as f:
+                f.truncate(keep)
+
+    def write(self, rows: Iterable[dict]) -> None:
+        text = "".join(json.dumps(r, separators=(",", ":")) + "\n" for r in rows)
+        if text:
+            self._file.write(text.encode("utf-8"))
+            self._file.flush()
+            os.fsync(self._file.fileno())
+
+    def close(self) -> None:
+        self._file.close()
+
+    def __enter__(self) -> JournalWriter:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def _write_parquet(rows: list[dict], path: Path) -> None:
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    columns = {c: [r.get(c) for r in rows] for c in ROW_COLUMNS}
+    arrays = {c: pa.array(v) if any(x is not None for x in v) else pa.nulls(len(v), pa.string())
+              for c, v in columns.items()}
+    pq.write_table(pa.table(arrays), path)
+
+
+def write_rows(rows: list[dict], path: str | Path) -> None:
+    """Write a whole output file atomically (temp file + rename), JSONL or Parquet by suffix."""
+    p = Path(path)
+    tmp = p.with_name(p.name + ".tmp")
+    if is_parquet(p):
+        _write_parquet(rows, tmp)
+    else:
+        tmp.write_text("".join(json.dumps(r, separators=(",", ":")) + "\n" for r in rows))
+    os.replace(tmp, p)
+
+
+def merge_shards(out: str | Path) -> dict:
+    """Merge the output's rows and all shard journals into ``out``; remove the shards.
+
+    Returns ``{"rows", "merged_shards", "duplicates_dropped"}``. A duplicate id (which the
+    resume logic never produces) keeps its first row.
+    """
+    out = Path(out)
+    shards = shard_paths(out)
+    if not shards and (out.is_file() or not is_parquet(out)):
+        return {"rows": len(read_rows(out)), "merged_shards": 0, "duplicates_dropped": 0}
+    rows, seen, dropped = [], set(), 0
+    for row in read_rows(out) + [r for s in shards for r in read_jsonl(s)]:
+        if row["id"] in seen:
+            dropped += 1
+            continue
+        seen.add(row["id"])
+        rows.append(row)
+    write_rows(rows, out)
+    for s in shards:
+        s.unlink()
+    return {"rows": len(rows), "merged_shards": len(shards), "duplicates_dropped": dropped}

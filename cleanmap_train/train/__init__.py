@@ -1,0 +1,11 @@
+"""Training of the scoring MLLM with accelerate (SPEC section 6).
+
+Public API: :func:`load_recipe` -> :class:`TrainRecipe`; :func:`train` (recipe, resume) ->
+:class:`TrainResult`. ``python -m cleanmap_train.train`` / ``accelerate launch -m
+cleanmap_train.train`` take the arguments of ``cleanmap train``.
+"""
+
+from .loop import TrainResult, train
+from .recipe import TrainRecipe, expand_tasks, load_recipe
+
+__all__ = ["TrainResult", "train", "TrainRecipe", "expand_tasks", "load_recipe"]

@@ -1,0 +1,259 @@
+"""The accelerate training loop of the scoring MLLM (SPEC section 6, "Training").
+
+``train(recipe)`` sets the seed, builds the model (seed before LoRA), the (row, task) examples
+and their loader, AdamW with a warmup + cosine schedule over all steps, then runs an
+``Accelerator`` loop with gradient accumulation, mixed precision, clipping, logging to
+``metrics.jsonl`` and the trackers, periodic held-out evaluation, atomic checkpoints and resume
+(same data order, same LR schedule, same RNG). It ends by writing ``OUTPUT_DIR/final/``, a
+``CleanMapModel.save_pretrained`` directory that ``cleanmap score --model`` opens.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+import resource
+import shutil
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import torch
+from accelerate import Accelerator
+from accelerate.utils import DistributedType, ProjectConfiguration, set_seed
+from tqdm.auto import tqdm
+
+from ..config import save_yaml, to_dict
+from ..model import CleanMapModel, load_architecture
+from .checkpoint import TrainerState, commit_checkpoint, make_state_hooks, resolve_resume, rotate_checkpoints
+from .evaluation import evaluate
+from .optim import build_optimizer, build_scheduler
+from .recipe import TrainRecipe, expand_tasks
+from .samples import EpochSampler, InstructionCollator, TaskExampleDataset, build_examples, load_splits
+from .trackers import MetricsLog, flat_config, tracker_init_kwargs
+
+SUMMARY_NAME = "train_summary.json"
+
+
+@dataclass
+class TrainResult:
+    """What a run did: where it wrote, how far it got, how fast, and its last metrics."""
+
+    output_dir: Path
+    final_dir: Path
+    global_step: int
+    total_steps: int
+    last_log: dict = field(default_factory=dict)
+    eval_metrics: dict = field(default_factory=dict)
+    summary: dict = field(default_factory=dict)
+
+
+def resolve_mixed_precision(name: str) -> str:
+    """``auto`` -> bf16 on a GPU that has it, fp16 on another GPU, ``no`` on a CPU."""
+    if name != "auto":
+        return name
+    if torch.cuda.is_available():
+        return "bf16" if torch.cuda.is_bf16_supported() else "fp16"
+    return "no"
+
+
+def peak_rss_mib() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # Linux reports KiB
+
+
+@contextlib.contextmanager
+def full_parameters(accelerator: Accelerator, model):
+    """Gather FSDP-sharded parameters for saving; a no-op for every other setup."""
+    if accelerator.distributed_type == DistributedType.FSDP:
+        from torch.distributed.fsdp import FullyShardedDataParallel as FSDP
+
+        with FSDP.summon_full_params(model, writeback=False, rank0_only=True, offload_to_cpu=True):
+            yield
+    else:
+        yield
+
+
+class _Run:
+    """The state of one training run; ``train`` drives it."""
+
+    def __init__(self, recipe: TrainRecipe, resume):
+        self.recipe = recipe
+        self.out = Path(recipe.run.output_dir)
+        if recipe.data.path is None:
+            raise ValueError("data.path is not set: give --data DIR (a datasets save_to_disk directory)")
+        run = recipe.run
+        self.accelerator = Accelerator(
+            gradient_accumulation_steps=run.gradient_accumulation_steps,
+            mixed_precision=resolve_mixed_precision(run.mixed_precision),
+            log_with=list(recipe.tracking.report_to) or None,
+            project_config=ProjectConfiguration(project_dir=str(self.out), logging_dir=str(self.out / "logs")),
+        )
+        set_seed(run.seed)  # before the model: tower, LLM and LoRA init are all seeded
+        cfg = load_architecture(recipe.model.architecture, recipe.model.overrides)
+        model = CleanMapModel.from_config(cfg, init=recipe.model.init)
+        if recipe.model.gradient_checkpointing:
+            model.gradient_checkpointing_enable()
+        self.raw_model = model
+        self._build_data(model)
+        optimizer = build_optimizer(model, recipe.optim)
+        self.model, self.optimizer, self.loader = self.accelerator.prepare(model, optimizer, self.loader)
+        self.total_steps = run.max_steps or run.num_epochs * math.ceil(len(self.loader) / run.gradient_accumulation_steps)
+        self.scheduler = self.accelerator.prepare(
+            build_scheduler(self.optimizer, recipe.optim, self.total_steps, self.accelerator.num_processes))
+        save_hook, load_hook = make_state_hooks(self.accelerator)
+        self.accelerator.register_save_state_pre_hook(save_hook)
+        self.accelerator.register_load_state_pre_hook(load_hook)
+        self.state = TrainerState(total_steps=self.total_steps)
+        self.checkpoint = resolve_resume(resume, self.out)
+        if self.checkpoint is not None:
+            self.accelerator.load_state(str(self.checkpoint))
+            self.state = TrainerState.load(self.checkpoint)
+            if self.state.total_steps != self.total_steps:
+                raise ValueError(f"--resume {self.checkpoint}: that run has {self.state.total_steps} steps in all, "
+                                 f"this recipe {self.total_steps}; the LR schedule would change")
+        self.is_main = self.accelerator.is_main_process
+        self.metrics = MetricsLog(self.out, enabled=self.is_main)
+        # (sum of micro-batch losses, micro-batches) of the current logging window; a checkpoint
+        # stores the all-process totals and the main process takes them back on resume
+        restored = [self.state.window_loss_sum, float(self.state.window_batches)] if self.is_main else [0.0, 0.0]
+        self.window = torch.tensor(restored, dtype=torch.float64, device=self.accelerator.device)
+
+    def _build_data(self, model: CleanMapModel) -> None:
+        d, run = self.recipe.data, self.recipe.run
+        tasks = expand_tasks(d.tasks)
+        train_ds, eval_ds = load_splits(d.path, d.train_split, d.eval_split, d.eval_fraction, d.split_seed)
+        src = str(d.path)
+        self.train_set = TaskExampleDataset(
+            train_ds, build_examples(train_ds, tasks, f"{src} (train)", d.max_train_rows), model.image_transform,
+            f"{src} (train)")
+        self.eval_set = TaskExampleDataset(
+            eval_ds, build_examples(eval_ds, tasks, f"{src} (held-out)", d.eval_max_rows), model.image_transform,
+            f"{src} (held-out)")
+        self.sampler = EpochSampler(len(self.train_set), run.seed)
+        self.loader = torch.utils.data.DataLoader(
+            self.train_set, batch_size=run.batch_size, sampler=self.sampler, num_workers=d.num_workers,
+            collate_fn=InstructionCollator(model.prompt_tokenizer),
+            # the loader's base seed comes from its own generator, not the global RNG, so
+            # building a (skipping) iterator on resume leaves the dropout RNG stream untouched
+            generator=torch.Generator().manual_seed(run.seed))
+
+    # ------------------------------------------------------------------ steps
+    def _epoch_position(self) -> float:
+        return self.state.epoch + self.state.batches_in_epoch / max(1, len(self.loader))
+
+    def _log(self, eval_metrics: dict | None) -> dict:
+        acc = self.accelerator
+        sums = acc.reduce(self.window.clone(), reduction="sum")
+        record = {"step": self.state.global_step, "epoch": round(self._epoch_position(), 6),
+                  "loss": float(sums[0] / sums[1].clamp(min=1)), "lr": float(self.scheduler.get_last_lr()[0])}
+        record.update(eval_metrics or {})
+        self.metrics.write(record)
+        acc.log({k: v for k, v in record.items() if k != "step"}, step=self.state.global_step)
+        self.window.zero_()
+        return record
+
+    def _save_checkpoint(self) -> Path:
+        acc, step = self.accelerator, self.state.global_step
+        tmp = self.out / f".tmp-checkpoint-{step}"
+        final = self.out / f"checkpoint-{step}"
+        if self.is_main and tmp.exists():
+            shutil.rmtree(tmp)
+        acc.wait_for_everyone()
+        totals = acc.reduce(self.window.clone(), reduction="sum")
+        self.state.window_loss_sum, self.state.window_batches = float(totals[0]), int(totals[1])
+        acc.save_state(str(tmp))
+        with full_parameters(acc, self.model):
+            if self.is_main:
+                acc.unwrap_model(self.model).save_pretrained(tmp / "model")
+        if self.is_main:
+            self.state.save(tmp)
+            save_yaml(self.recipe, tmp / "recipe.yaml")
+            commit_checkpoint(tmp, final)
+            rotate_checkpoints(self.out, self.recipe.run.save_total_limit)
+        acc.wait_for_everyone()
+        return final
+
+    def _save_final(self) -> Path:
+        acc = self.accelerator
+        tmp, final = self.out / ".tmp-final", self.out / "final"
+        acc.wait_for_everyone()
+        with full_parameters(acc, self.model):
+            if self.is_main:
+                if tmp.exists():
+                    shutil.rmtree(tmp)
+                acc.unwrap_model(self.model).save_pretrained(tmp)
+                save_yaml(self.recipe, tmp / "recipe.yaml")
+                commit_checkpoint(tmp, final)
+        acc.wait_for_everyone()
+        return final
+
+    def run(self) -> TrainResult:
+        acc, run, st = self.accelerator, self.recipe.run, self.state
+        if self.is_main:
+            self.out.mkdir(parents=True, exist_ok=True)
+            save_yaml(self.recipe, self.out / "recipe.yaml")
+            self.metrics.truncate_after(st.global_step)
+        if self.recipe.tracking.report_to:
+            acc.init_trackers(self.recipe.tracking.project, config=flat_config(to_dict(self.recipe)),
+                              init_kwargs=tracker_init_kwargs(self.recipe.tracking, self.out))
+        bar = tqdm(total=self.total_steps, initial=st.global_step, desc="train", dynamic_ncols=True,
+                   disable=not (self.is_main and run.progress_bar))
+        start_step, samples, t0 = st.global_step, 0, time.perf_counter()
+        last_log, eval_metrics = {}, {}
+        self.model.train()
+        while st.global_step < self.total_steps:
+            self.sampler.start_epoch(st.epoch)
+            skip = st.batches_in_epoch
+            batches = acc.skip_first_batches(self.loader, skip) if skip else self.loader
+            for batch in batches:
+                with acc.accumulate(self.model):
+                    loss = self.model(**batch).loss
+                    acc.backward(loss)
+                    if acc.sync_gradients and self.recipe.optim.max_grad_norm:
+                        acc.clip_grad_norm_(self.model.parameters(), self.recipe.optim.max_grad_norm)
+                    self.optimizer.step()
+                    self.scheduler.step()
+                    self.optimizer.zero_grad(set_to_none=True)
+                st.batches_in_epoch += 1
+                self.window[0] += loss.detach().double()
+                self.window[1] += 1
+                samples += batch["input_ids"].shape[0] * acc.num_processes
+                if not acc.sync_gradients:
+                    continue
+                st.global_step += 1
+                bar.update(1)
+                step, done = st.global_step, st.global_step >= self.total_steps
+                do_eval = done or (run.eval_steps is not None and step % run.eval_steps == 0)
+                if do_eval:
+                    eval_metrics = evaluate(self.model, self.raw_model.prompt_tokenizer, self.eval_set,
+                                            run.eval_batch_size, acc)
+                if do_eval or done or step % run.logging_steps == 0:
+                    last_log = self._log(eval_metrics if do_eval else None)
+                    bar.set_postfix(loss=f"{last_log['loss']:.4f}")
+                if run.save_steps is not None and step % run.save_steps == 0:
+                    self._save_checkpoint()
+                if done:
+                    break
+            else:
+                st.epoch, st.batches_in_epoch = st.epoch + 1, 0
+        bar.close()
+        seconds = time.perf_counter() - t0
+        final = self._save_final()
+        steps_run = st.global_step - start_step
+        summary = {"steps": steps_run, "seconds": round(seconds, 3),
+                   "steps_per_second": steps_run / seconds if seconds else 0.0,
+                   "samples_per_second": samples / seconds if seconds else 0.0,
+                   "peak_rss_mib": round(peak_rss_mib(), 1), "train_examples": len(self.train_set),
+                   "eval_examples": len(self.eval_set), "last_log": last_log, "resumed_from": str(self.checkpoint or "")}
+        if torch.cuda.is_available():
+            summary["peak_gpu_memory_mib"] = round(torch.cuda.max_memory_allocated() / 2**20, 1)
+        if self.is_main:
+            (self.out / SUMMARY_NAME).write_text(json.dumps(summary, indent=2) + "\n")
+        acc.end_training()
+        return TrainResult(self.out, final, st.global_step, self.total_steps, last_log, eval_metrics, summary)
+
+
+def train(recipe: TrainRecipe, resume: str | bool | None = None) -> TrainResult:
+    """Run (or resume: ``True`` = latest checkpoint, or a checkpoint path) a training recipe."""
+    return _Run(recipe, resume).run()

@@ -1,0 +1,143 @@
+"""The training recipe: one typed config per part of a run (SPEC section 6, "Training").
+
+A recipe YAML (``recipes/*.yaml``) maps strictly onto :class:`TrainRecipe`: an unknown key or a
+wrong type is an error naming the dotted key and the file. ``cleanmap train`` applies ``--data``,
+``--output-dir``, ``--max-steps`` and dotted ``key=value`` overrides before the typed build. The
+resolved recipe is written to ``OUTPUT_DIR/recipe.yaml`` and into every checkpoint.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+from ..config import load_config
+from ..factors import FACTOR_KEYS, FACTOR_SETS
+
+#: Instruction tasks besides the factor keys (the data contract's InstructionSample.task values).
+EXTRA_TASKS = ("lane_clarity", "description")
+TRACKERS = ("wandb", "tensorboard")
+
+
+def expand_tasks(tasks: list[str] | tuple[str, ...]) -> tuple[str, ...]:
+    """Task names and factor-set names (``clear_day`` ...) -> a tuple of distinct task names."""
+    out: list[str] = []
+    for t in tasks:
+        names = FACTOR_SETS[t] if t in FACTOR_SETS else (t,)
+        for n in names:
+            if n not in FACTOR_KEYS and n not in EXTRA_TASKS:
+                raise ValueError(f"unknown task {n!r}; tasks are factor keys, {', '.join(EXTRA_TASKS)} "
+                                 f"or factor-set names ({', '.join(FACTOR_SETS)})")
+            if n not in out:
+                out.append(n)
+    if not out:
+        raise ValueError("data.tasks must name at least one task")
+    return tuple(out)
+
+
+@dataclass
+class ModelSection:
+    """Which architecture, how it starts, and which parts are trained."""
+
+    architecture: str                    # name in cleanmap_train/model/configs or a file path
+    init: Literal["random", "pretrained"] = "random"
+    overrides: dict[str, Any] = field(default_factory=dict)  # dotted architecture keys, e.g. vision.frozen
+    gradient_checkpointing: bool = False
+
+
+@dataclass
+class DataSection:
+    """The dataset (``datasets.save_to_disk`` directory) and how examples are drawn from it.
+
+    Each training example is one (row, task) pair; every row contributes one example per task in
+    ``tasks`` that has a label (dataset-level task sampling).
+    """
+
+    path: str | None = None              # save_to_disk directory; ``--data`` overrides it
+    tasks: list[str] = field(default_factory=lambda: ["clear_day", "lane_clarity"])
+    train_split: str = "train"           # used when the directory holds a DatasetDict
+    eval_split: str | None = "validation"  # DatasetDict split for evaluation; else eval_fraction
+    eval_fraction: float = 0.1           # rows held out when the dataset has no eval split
+    split_seed: int = 0                  # seed of that held-out split
+    eval_max_rows: int | None = 200      # cap on held-out rows evaluated (None: all)
+    max_train_rows: int | None = None    # cap on training rows (None: all)
+    num_workers: int = 0                 # DataLoader worker processes
+
+    def __post_init__(self):
+        expand_tasks(self.tasks)
+        if not 0.0 < self.eval_fraction < 1.0:
+            raise ValueError(f"data.eval_fraction must be in (0, 1), got {self.eval_fraction}")
+
+
+@dataclass
+class OptimSection:
+    """AdamW and the learning-rate schedule (paper: cosine, max 1e-5, warmup 5% of all steps)."""
+
+    lr: float = 1e-5
+    weight_decay: float = 0.05           # not applied to biases and norm weights
+    betas: tuple[float, float] = (0.9, 0.999)
+    eps: float = 1e-8
+    schedule: Literal["cosine", "linear", "constant"] = "cosine"
+    warmup_ratio: float = 0.05           # linear warmup over this fraction of *all* optimizer steps
+    max_grad_norm: float | None = 1.0    # gradient clipping (None: off)
+
+    def __post_init__(self):
+        if self.lr <= 0:
+            raise ValueError(f"optim.lr must be > 0, got {self.lr}")
+        if not 0.0 <= self.warmup_ratio < 1.0:
+            raise ValueError(f"optim.warmup_ratio must be in [0, 1), got {self.warmup_ratio}")
+
+
+@dataclass
+class RunSection:
+    """Length, batching, precision, logging, evaluation and checkpoint cadence."""
+
+    output_dir: str = "runs/train"
+    seed: int = 42                       # set before the model (and its LoRA) is created
+    num_epochs: int = 1
+    max_steps: int | None = None         # optimizer steps; overrides num_epochs when set
+    batch_size: int = 1                  # per device
+    eval_batch_size: int = 8             # held-out examples per forward (x11 score candidates)
+    gradient_accumulation_steps: int = 1
+    mixed_precision: Literal["auto", "no", "bf16", "fp16"] = "auto"  # auto: bf16/fp16 on a GPU that has it
+    logging_steps: int = 10
+    eval_steps: int | None = None        # None: evaluate at the end only
+    save_steps: int | None = None        # None: no intermediate checkpoints
+    save_total_limit: int | None = 2     # keep the newest N checkpoints (None: all)
+    progress_bar: bool = True
+
+    def __post_init__(self):
+        for name in ("num_epochs", "batch_size", "eval_batch_size", "gradient_accumulation_steps", "logging_steps"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"run.{name} must be >= 1, got {getattr(self, name)}")
+        for name in ("max_steps", "eval_steps", "save_steps", "save_total_limit"):
+            v = getattr(self, name)
+            if v is not None and v < 1:
+                raise ValueError(f"run.{name} must be >= 1 or null, got {v}")
+
+
+@dataclass
+class TrackingSection:
+    """Experiment trackers through accelerate (``metrics.jsonl`` is always written)."""
+
+    report_to: list[Literal["wandb", "tensorboard"]] = field(default_factory=list)
+    project: str = "cleanmap"
+    run_name: str | None = None
+    wandb_mode: Literal["offline", "online", "disabled"] = "offline"  # WANDB_MODE in the environment wins
+
+
+@dataclass
+class TrainRecipe:
+    """A whole training run."""
+
+    model: ModelSection
+    data: DataSection = field(default_factory=DataSection)
+    optim: OptimSection = field(default_factory=OptimSection)
+    run: RunSection = field(default_factory=RunSection)
+    tracking: TrackingSection = field(default_factory=TrackingSection)
+
+
+def load_recipe(path: str | Path, overrides: list[str] | None = None) -> TrainRecipe:
+    """YAML recipe + dotted ``key=value`` overrides -> :class:`TrainRecipe` (strict)."""
+    return load_config(TrainRecipe, path, overrides)

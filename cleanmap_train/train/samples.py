@@ -1,0 +1,138 @@
+"""Training examples and the collator (SPEC section 6: instruction samples, loss on answers only).
+
+Dataset-level task sampling: each example is one (row, task) pair. Every row contributes one
+example per task of the recipe that has a label there (``instruction_samples`` yields nothing
+for a null label). Prompts and answers come from :func:`cleanmap_train.data.instructions.
+instruction_samples`; the image is decoded and transformed when the example is drawn.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import datasets
+import torch
+from PIL import Image
+
+from ..data.instructions import instruction_samples
+from ..model.template import PromptTokenizer
+
+
+@dataclass(frozen=True)
+class TaskExample:
+    """One (row, task) training example; ``row`` indexes the split it came from."""
+
+    row: int
+    task: str
+    prompt: str
+    answer: str
+
+
+def _row_name(dataset: datasets.Dataset, i: int) -> str:
+    if "id" in dataset.column_names:
+        return f"row {i} (id {dataset.select_columns(['id'])[i]['id']!r})"
+    return f"row {i}"
+
+
+def build_examples(dataset: datasets.Dataset, tasks: tuple[str, ...], source: str,
+                   max_rows: int | None = None) -> list[TaskExample]:
+    """All (row, task) examples of ``dataset`` (first ``max_rows`` rows); errors name the row."""
+    n = len(dataset) if max_rows is None else min(max_rows, len(dataset))
+    if n == 0:
+        raise ValueError(f"{source}: the split is empty")
+    meta = dataset.select(range(n)).remove_columns([c for c in ("image",) if c in dataset.column_names])
+    out: list[TaskExample] = []
+    for i, row in enumerate(meta):
+        try:
+            samples = instruction_samples(row, tasks)
+        except (KeyError, TypeError, ValueError) as e:
+            raise ValueError(f"{source} {_row_name(meta, i)}: malformed row: {e}") from None
+        out.extend(TaskExample(i, s.task, s.prompt, s.answer) for s in samples)
+    if not out:
+        raise ValueError(f"{source}: no row has a label for any of the tasks {list(tasks)}")
+    return out
+
+
+class TaskExampleDataset(torch.utils.data.Dataset):
+    """Map-style dataset of :class:`TaskExample` -> dict(pixel_values, prompt, answer, task)."""
+
+    def __init__(self, dataset: datasets.Dataset, examples: list[TaskExample], image_transform, source: str):
+        if "image" not in dataset.column_names:
+            raise ValueError(f"{source}: the dataset has no 'image' column")
+        self.images = dataset.select_columns(["image"])
+        self.dataset = dataset
+        self.examples = examples
+        self.image_transform = image_transform
+        self.source = source
+
+    def __len__(self) -> int:
+        return len(self.examples)
+
+    def __getitem__(self, k: int) -> dict:
+        ex = self.examples[k]
+        try:
+            image = self.images[ex.row]["image"]
+            if not isinstance(image, Image.Image):
+                raise TypeError(f"expected an image, got {type(image).__name__}")
+            pixels = self.image_transform(image)
+        except Exception as e:  # corrupt bytes, missing file, wrong type: name the row
+            raise ValueError(f"{self.source} {_row_name(self.dataset, ex.row)}: cannot read image: {e}") from None
+        return {"pixel_values": pixels, "prompt": ex.prompt, "answer": ex.answer, "task": ex.task}
+
+
+class InstructionCollator:
+    """Items -> a model batch: ``pixel_values`` (B,3,S,S) + the tokenised prompts with answers,
+    right-padded, labels only on answer + EOS (see :class:`PromptTokenizer`)."""
+
+    def __init__(self, prompt_tokenizer: PromptTokenizer):
+        self.prompt_tokenizer = prompt_tokenizer
+
+    def __call__(self, items: list[dict]) -> dict[str, torch.Tensor]:
+        batch = self.prompt_tokenizer.batch([it["prompt"] for it in items], [it["answer"] for it in items],
+                                            padding_side="right")
+        batch["pixel_values"] = torch.stack([it["pixel_values"] for it in items])
+        return batch
+
+
+class EpochSampler(torch.utils.data.Sampler):
+    """A seeded permutation per epoch: the order depends only on (seed, epoch), so a resumed run
+    draws the same examples in the same order. ``start_epoch`` is deliberately not named
+    ``set_epoch``: accelerate resets samplers that have one when a skipping loader is built."""
+
+    def __init__(self, n: int, seed: int, shuffle: bool = True):
+        self.n, self.seed, self.shuffle, self.epoch = n, seed, shuffle, 0
+
+    def start_epoch(self, epoch: int) -> None:
+        self.epoch = epoch
+
+    def __len__(self) -> int:
+        return self.n
+
+    def __iter__(self):
+        if not self.shuffle:
+            return iter(range(self.n))
+        g = torch.Generator().manual_seed(self.seed * 1_000_003 + self.epoch)
+        return iter(torch.randperm(self.n, generator=g).tolist())
+
+
+def load_splits(path: str | Path, train_split: str, eval_split: str | None, eval_fraction: float,
+                split_seed: int) -> tuple[datasets.Dataset, datasets.Dataset]:
+    """(train, held-out) from a ``save_to_disk`` directory (a Dataset or a DatasetDict)."""
+    p = Path(path)
+    if not p.exists():
+        raise FileNotFoundError(f"data {p}: no such dataset directory")
+    try:
+        ds = datasets.load_from_disk(str(p))
+    except Exception as e:
+        raise ValueError(f"data {p}: not a dataset saved with save_to_disk: {e}") from None
+    if isinstance(ds, datasets.DatasetDict):
+        if train_split not in ds:
+            raise ValueError(f"data {p}: no split {train_split!r} (splits: {', '.join(ds)})")
+        if eval_split and eval_split in ds:
+            return ds[train_split], ds[eval_split]
+        ds = ds[train_split]
+    if len(ds) < 2:
+        raise ValueError(f"data {p}: {len(ds)} rows; need at least 2 to hold some out")
+    parts = ds.train_test_split(test_size=eval_fraction, seed=split_seed, shuffle=True)
+    return parts["train"], parts["test"]

@@ -1,0 +1,68 @@
+# The paper's training setup (SPEC section 6): frozen EVA ViT-g/14 at 448x448 + linear projector
+# + LLaMA-2-7B with LoRA r=64 on q_proj/v_proj; AdamW, cosine, max LR 1e-5, warmup 5% of all
+# steps, 20 epochs, batch size 1 per GPU, bf16 (the paper: 8x RTX 3090).
+#
+# Run (8 GPUs, DDP):
+#   accelerate launch --config_file recipes/accelerate/ddp_8gpu.yaml -m cleanmap_train.train \
+#     --config recipes/paper_eva_g_llama2_7b_lora.yaml --data DATASET_DIR --output-dir runs/paper \
+#     model.overrides.vision.pretrained_path=/weights/eva_vit_g.safetensors \
+#     model.overrides.llm.name_or_path=/weights/Llama-2-7b-hf
+# One GPU: --config_file recipes/accelerate/single_gpu.yaml (or plain `cleanmap train --config ...`).
+# Memory estimate first: `cleanmap model info --arch paper` (about 18 GiB per GPU: fits 24 GiB).
+# Real weights are not shipped: the EVA tower must be a timm-format state dict of
+# eva_giant_patch14_224 with 39 blocks (MiniGPT-v2's lane-detection-pretrained EVA converted);
+# missing or unexpected keys stop the run.
+
+model:
+  architecture: paper              # cleanmap_train/model/configs/paper.json (EVA-g/14 448 + LLaMA-2-7B)
+  init: pretrained                 # load vision.pretrained_path and llm.name_or_path strictly
+  overrides:                       # architecture keys to change (nested; merged into paper.json)
+    vision:
+      pretrained_path: null        # local EVA ViT-g/14 weights file (required for init: pretrained)
+      frozen: true                 # the paper freezes the tower: only projector + LoRA train
+    llm:
+      name_or_path: meta-llama/Llama-2-7b-hf  # local directory or hub id of LLaMA-2-7B
+    lora:
+      modules_to_save: []          # nothing of the LLM trains in full
+  gradient_checkpointing: false    # true trades ~30% speed for ~1.3 GiB less activation memory
+
+data:
+  path: null                       # datasets save_to_disk directory; give --data DIR
+  tasks: [all, lane_clarity, description]  # every factor prompt, the C_L prompt and the scene description
+  train_split: train               # split used when the directory holds a DatasetDict
+  eval_split: validation           # held-out split if present, else eval_fraction of the rows
+  eval_fraction: 0.05              # rows held out when there is no validation split
+  split_seed: 0                    # seed of the held-out split
+  eval_max_rows: 64                # held-out rows per evaluation (x tasks x 11 answers forward passes)
+  max_train_rows: null             # use every training row
+  num_workers: 4                   # DataLoader workers per GPU (448 px decoding)
+
+optim:
+  lr: 1.0e-5                       # max learning rate (paper)
+  weight_decay: 0.05               # MiniGPT-v2's; not applied to biases and norm weights
+  betas: [0.9, 0.999]              # AdamW betas
+  eps: 1.0e-8                      # AdamW epsilon
+  schedule: cosine                 # cosine decay after warmup (paper)
+  warmup_ratio: 0.05               # linear warmup over 5% of all optimizer steps (not per epoch)
+  max_grad_norm: 1.0               # gradient clipping
+
+run:
+  output_dir: runs/paper           # checkpoints, metrics.jsonl, final/
+  seed: 42                         # set before the model and its LoRA are created
+  num_epochs: 20                   # paper
+  max_steps: null                  # null: num_epochs x steps per epoch
+  batch_size: 1                    # per GPU (paper)
+  eval_batch_size: 1               # held-out examples per forward (each expands to 11 answers)
+  gradient_accumulation_steps: 1   # effective batch = 1 x GPUs x this
+  mixed_precision: bf16            # autocast bf16; frozen weights are stored in bf16 as well
+  logging_steps: 50                # one metrics.jsonl line per 50 optimizer steps
+  eval_steps: 2000                 # held-out loss / score MAE every 2000 steps and at the end
+  save_steps: 2000                 # checkpoint-N every 2000 steps (LoRA + projector + optimizer)
+  save_total_limit: 3              # keep the newest 3 checkpoints
+  progress_bar: true               # tqdm on the main process
+
+tracking:
+  report_to: [wandb]               # wandb via accelerate; [tensorboard] is the alternative
+  project: cleanmap                # wandb project / tensorboard run group
+  run_name: paper_eva_g_llama2_7b_lora  # wandb run name
+  wandb_mode: offline              # WANDB_MODE in the environment wins (e.g. online)

@@ -1,0 +1,78 @@
+import numpy as np
+import pytest
+
+from cleanmap_train.fusion import DBSCANFusionConfig, fuse_points, mapping_metrics
+from cleanmap_train.fusion.dbscan_fusion import PRIOR_SOURCE, estimate_eps
+from cleanmap_train.fusion.geometry import resample_polyline
+from fusion_helpers import s_curve_lanes, straight_lanes
+
+
+def _maps(lanes, n_maps, rng, noise=0.05, spacing=0.5):
+    pts, src = [], []
+    for k in range(n_maps):
+        p = np.concatenate([resample_polyline(lane.points, spacing, phase=rng.uniform(0, spacing)) for lane in lanes])
+        pts.append(p + rng.normal(0, noise, p.shape))
+        src.append(np.full(len(p), k))
+    return np.concatenate(pts), np.concatenate(src)
+
+
+def test_fuses_noisy_maps_into_one_polyline_per_lane():
+    rng = np.random.default_rng(0)
+    gt = s_curve_lanes()
+    pts, src = _maps(gt, 5, rng)
+    out = fuse_points(pts, src)
+    assert len(out.lanes) == len(gt) and out.support == [5] * len(gt)
+    m = mapping_metrics(out.lanes, gt)
+    assert m["ame"] < 0.03  # averaging five maps with 5 cm noise
+    assert m["coverage"] > 0.97
+
+
+def test_two_lanes_chained_by_stray_points_still_give_two_lines():
+    rng = np.random.default_rng(1)
+    gt = straight_lanes(offsets=(0.0, 3.0))
+    pts, src = _maps(gt, 3, rng)
+    bridge = np.column_stack([np.full(12, 5.0) + rng.normal(0, 0.1, 12), np.linspace(0, 3, 12)])  # a crossing streak
+    out = fuse_points(np.concatenate([pts, bridge, bridge + [0.2, 0]]),
+                      np.concatenate([src, np.zeros(12, int), np.ones(12, int)]), DBSCANFusionConfig(eps=0.6))
+    assert out.n_clusters == 1  # DBSCAN chains both lanes into one cluster ...
+    assert len(out.lanes) == 2  # ... the line tracking still separates them
+    assert mapping_metrics(out.lanes, gt)["ame"] < 0.05
+
+
+def test_a_lane_missing_from_the_prior_needs_two_maps():
+    rng = np.random.default_rng(2)
+    gt = straight_lanes(offsets=(0.0,))
+    one, src1 = _maps(gt, 1, rng)
+    assert fuse_points(one, src1).lanes == []  # one traversal cannot confirm an unknown lane
+    two, src2 = _maps(gt, 2, rng)
+    assert len(fuse_points(two, src2).lanes) == 1
+    prior = resample_polyline(gt[0].points, 0.5)
+    with_prior = fuse_points(np.concatenate([one, prior]), np.concatenate([src1, np.full(len(prior), PRIOR_SOURCE)]))
+    assert len(with_prior.lanes) == 1 and with_prior.support == [1]
+
+
+def test_empty_single_point_all_noise_and_prior_only_inputs():
+    empty = fuse_points(np.zeros((0, 2)), np.zeros(0, int))
+    assert empty.lanes == [] and empty.n_clusters == 0
+    single = fuse_points([[1.0, 2.0]], [0])
+    assert single.lanes == [] and single.n_noise == 1
+    rng = np.random.default_rng(3)
+    scatter = rng.uniform(0, 200, (300, 2))  # sparse points, no structure: all noise
+    noise = fuse_points(scatter, rng.integers(0, 3, 300), DBSCANFusionConfig(eps=0.5))
+    assert noise.lanes == [] and noise.n_noise == 300
+    prior_only = fuse_points(scatter, np.full(300, PRIOR_SOURCE))
+    assert prior_only.lanes == []
+    with pytest.raises(ValueError, match="2 source labels for 3 points"):
+        fuse_points(np.zeros((3, 2)), [0, 0])
+
+
+def test_eps_follows_density_and_voxels_bound_the_work():
+    rng = np.random.default_rng(4)
+    gt = straight_lanes()
+    sparse, _ = _maps(gt, 1, rng)
+    dense, src = _maps(gt, 40, rng, spacing=0.1)  # ~98k points
+    cfg = DBSCANFusionConfig()
+    assert estimate_eps(dense, cfg) < estimate_eps(sparse, cfg)
+    assert cfg.eps_min <= estimate_eps(dense, cfg) <= cfg.eps_max
+    out = fuse_points(dense, src)
+    assert len(out.lanes) == len(gt) and mapping_metrics(out.lanes, gt)["ame"] < 0.03
