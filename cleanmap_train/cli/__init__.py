@@ -14,6 +14,7 @@ import sys
 #: Modules of :mod:`cleanmap_train.cli` that register command groups, in help order.
 COMMAND_MODULES: tuple[str, ...] = (
     "confidence",
+    "data",
     "demo",
     "fusion",
     "evaluate",

@@ -5,7 +5,8 @@ defines it and the *extra* operators that may come on top (camera blur, vehicles
 A :class:`Plan` is the list of (operator, severity, options) for one image, in the order they
 are applied: paint wear first, then vehicles, then light and weather, camera blur last.
 
-Severities are integers 0..10. :func:`sample_plan` draws the primary severity 0..10 slightly skewed towards mild and
+Severities are integers 0..10. :func:`sample_plan` draws the primary severity 1..10 slightly skewed towards mild (a rainy
+image has some rain; severity 0 of every factor comes from the other conditions) and
 each extra with probability ``EXTRA_PROBABILITY`` at a severity 1..10 skewed towards mild
 (``1 + floor(10 U^EXTRA_SKEW)``, U uniform), so every factor label covers 0..10 while stacked
 degradations do not push most images to zero visibility: the label-derived confidence spreads
@@ -26,7 +27,7 @@ from ..factors import SCORE_MAX
 
 #: Probability that an extra operator of a condition is applied to an image.
 EXTRA_PROBABILITY = 0.3
-#: Exponent that skews the primary severity towards mild ones (``floor(11 U^PRIMARY_SKEW)``).
+#: Exponent that skews the primary severity towards mild ones (``1 + floor(10 U^PRIMARY_SKEW)``).
 PRIMARY_SKEW = 1.25
 #: Exponent that skews extra severities towards mild ones (1 = uniform 1..10).
 EXTRA_SKEW = 1.6
@@ -121,7 +122,7 @@ def sample_plan(condition: str, rng: np.random.Generator) -> Plan:
     r = CONDITION_RECIPES[check_conditions([condition])[0]]
     steps = []
     if r.primary is not None:
-        severity = min(SCORE_MAX, int((SCORE_MAX + 1) * rng.random() ** PRIMARY_SKEW))
+        severity = 1 + min(SCORE_MAX - 1, int(SCORE_MAX * rng.random() ** PRIMARY_SKEW))
         steps.append(Step(r.primary, severity, r.primary_options))
     for op in r.extras:
         if rng.random() < EXTRA_PROBABILITY:

@@ -24,19 +24,10 @@ _CONDITION_TEXT = {
     "fog": "in fog",
     "sandstorm": "in a sandstorm",
 }
-#: (factor key, phrase) in the order they are listed.
-_FACTOR_TEXT = (
-    ("fog", "fog"),
-    ("rain", "rain"),
-    ("snow", "snow"),
-    ("sandstorm", "airborne sand"),
-    ("illumination", "the lighting (glare, shadows or darkness)"),
-    ("blur_day", "camera blur"),
-    ("blur_night", "low-light blur and sensor noise"),
-    ("blur_streetlight", "street-light glare"),
-    ("occlusion", "vehicles covering the lane lines"),
-    ("degradation", "worn lane paint"),
-)
+#: Factor keys in the order their effects are listed.
+_FACTOR_ORDER = ("fog", "rain", "snow", "sandstorm", "illumination", "blur_day", "blur_night", "blur_streetlight",
+                 "occlusion", "degradation")
+_ILLUMINATION_TEXT = {"over_exposure": "glare and over-exposure", "shadows": "hard shadows", "darkness": "darkness"}
 
 
 def severity_word(score: int) -> str:
@@ -72,21 +63,51 @@ def _markings(p: SceneParams) -> str:
     return ", ".join(parts[:-1]) + " and " + parts[-1]
 
 
-def describe_scene(params: SceneParams, condition: str, labels: Mapping[str, int | None]) -> str:
-    """One or three sentences describing the road, the conditions and the lane visibility."""
+def _effect(key: str, v: int, condition: str, illumination_mode: str | None) -> str:
+    adj = severity_word(v)
+    if key == "occlusion":
+        return f"vehicles hiding about {10 * v}% of the lane lines ({v}/10)"
+    if key == "degradation":
+        return f"worn paint, about {10 * v}% of the markings erased ({v}/10)"
+    if key == "illumination":
+        mode = illumination_mode or ("darkness" if condition in ("night", "dusk") else None)
+        what = _ILLUMINATION_TEXT.get(mode, "difficult lighting")
+        return f"{adj} {what} ({v}/10)"
+    what = {"sandstorm": "airborne sand", "blur_day": "camera blur", "blur_night": "low-light blur and sensor noise",
+            "blur_streetlight": "street-light glare"}.get(key, key)
+    return f"{adj} {what} ({v}/10)"
+
+
+def describe_conditions(subject: str, condition: str | None, labels: Mapping[str, int | None], *,
+                        illumination_mode: str | None = None) -> str:
+    """``subject`` ("A road photo") + the condition, what lowers lane visibility, and the visibility."""
+    where = _CONDITION_TEXT.get(condition, f"in {condition.replace('_', ' ')} conditions") if condition else ""
+    text = f"{subject} {where}".rstrip() + "."
+    return text + _conditions_text(condition, labels, illumination_mode)
+
+
+def _conditions_text(condition, labels, illumination_mode) -> str:
+    causes = [_effect(k, int(labels[k]), condition or "", illumination_mode) for k in _FACTOR_ORDER if labels.get(k)]
+    if causes:
+        if len(causes) <= 2:
+            listed = " and ".join(causes)
+        else:  # the effects contain commas, so list them with semicolons
+            listed = "; ".join(causes[:-1]) + "; and " + causes[-1]
+        text = f" Lane visibility is reduced by {listed}."
+    else:
+        text = " Nothing obscures the lane markings."
+    vis = labels.get(VISIBILITY_KEY)
+    if vis is not None:
+        text += f" The lane markings are {visibility_phrase(int(vis))} (visibility {int(vis)}/10)."
+    return text
+
+
+def describe_scene(params: SceneParams, condition: str, labels: Mapping[str, int | None], *,
+                   illumination_mode: str | None = None) -> str:
+    """The road (shape, lanes, markings), the condition, what lowers visibility, the visibility."""
     p = params
     shape = "curved" if p.curved else "straight"
     lanes = _NUMBERS.get(p.n_lanes, str(p.n_lanes))
     where = _CONDITION_TEXT.get(condition, f"in {condition.replace('_', ' ')} conditions")
     text = f"A {shape} {lanes}-lane road {where}, with {_markings(p)}."
-    causes = [f"{severity_word(int(labels[k]))} {phrase} ({int(labels[k])}/10)"
-              for k, phrase in _FACTOR_TEXT if labels.get(k)]
-    if causes:
-        listed = causes[0] if len(causes) == 1 else ", ".join(causes[:-1]) + " and " + causes[-1]
-        text += f" Lane visibility is reduced by {listed}."
-    else:
-        text += " Nothing obscures the lane markings."
-    vis = labels.get(VISIBILITY_KEY)
-    if vis is not None:
-        text += f" The lane markings are {visibility_phrase(int(vis))} (visibility {int(vis)}/10)."
-    return text
+    return text + _conditions_text(condition, labels, illumination_mode)

@@ -37,7 +37,8 @@ def image_rng(seed: int, index: int, stream: int) -> np.random.Generator:
     return np.random.default_rng([int(seed), int(index), int(stream)])
 
 
-def _round_fraction(f: float) -> int:
+def round_fraction(f: float) -> int:
+    """A measured fraction in [0, 1] -> integer label 0..10 (halves round up)."""
     return int(np.clip(np.floor(SCORE_MAX * f + 0.5), 0, SCORE_MAX))
 
 
@@ -47,18 +48,28 @@ def check_image_size(image_size: int) -> int:
     return int(image_size)
 
 
+def apply_plan(frame: Frame, plan: Plan, seed: int, index: int) -> tuple[Frame, dict[str, int]]:
+    """Apply ``plan``'s steps to ``frame`` (step k uses generator stream 2 + k) and label it.
+
+    Returns the degraded frame and all 11 labels (see the module docstring); visibility is
+    measured at ``frame.lane_mask``, the paint before degradation.
+    """
+    out = frame
+    labels = {k: 0 for k in FACTOR_KEYS}
+    for k, step in enumerate(plan.steps):
+        op = OPERATORS[step.op]
+        out = op.fn(out, step.severity, image_rng(seed, index, _OPS + k), **dict(step.options))
+        value = round_fraction(out.info[op.measured_info]) if op.measured_info else int(step.severity)
+        labels[op.factor] = max(labels[op.factor], value)
+    labels[VISIBILITY_KEY] = measure_visibility(out.image, frame.lane_mask).score
+    return out, labels
+
+
 def render_plan(plan: Plan, image_size: int, seed: int, index: int) -> tuple[Frame, dict[str, int]]:
     """Render the scene of image ``index`` and apply ``plan`` -> (final frame, factor labels)."""
     rng = image_rng(seed, index, _SCENE)
     frame = render_scene(sample_scene(rng, plan.lighting), image_size, rng)
-    labels = {k: 0 for k in FACTOR_KEYS}
-    for k, step in enumerate(plan.steps):
-        op = OPERATORS[step.op]
-        frame = op.fn(frame, step.severity, image_rng(seed, index, _OPS + k), **dict(step.options))
-        value = _round_fraction(frame.info[op.measured_info]) if op.measured_info else int(step.severity)
-        labels[op.factor] = max(labels[op.factor], value)
-    labels[VISIBILITY_KEY] = measure_visibility(frame.image, frame.lane_mask).score
-    return frame, labels
+    return apply_plan(frame, plan, seed, index)
 
 
 def encode_png(image: np.ndarray) -> bytes:
@@ -75,7 +86,8 @@ def make_row(plan: Plan, image_size: int, seed: int, index: int, row_id: str, so
     row = empty_row()
     row.update(labels)
     row.update(id=row_id, image={"bytes": encode_png(frame.image), "path": None},
-               description=describe_scene(frame.info["scene"], plan.condition, labels),
+               description=describe_scene(frame.info["scene"], plan.condition, labels,
+                                          illumination_mode=frame.info.get("illumination_mode")),
                condition=plan.condition, source=source)
     return row
 
@@ -150,5 +162,5 @@ def sample_at_quality(quality: float, n: int, seed: int, image_size: int,
     return rows_to_dataset([_quality_task((q, int(seed), i, size, conds)) for i in range(int(n))])
 
 
-__all__ = ["CONDITIONS", "SOURCE", "generate_dataset", "generate_rows", "make_row", "render_plan",
+__all__ = ["CONDITIONS", "SOURCE", "apply_plan", "generate_dataset", "generate_rows", "make_row", "render_plan",
            "rows_to_dataset", "sample_at_quality"]

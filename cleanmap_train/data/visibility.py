@@ -38,8 +38,8 @@ MIN_LANE_PIXELS = 3
 CONTRAST_LOW = 5.0
 CONTRAST_HIGH = 20.0
 #: Contrast-to-noise ratio below which the lane drowns in clutter, and above which clutter does not matter.
-CNR_LOW = 1.5
-CNR_HIGH = 4.0
+CNR_LOW = 1.0
+CNR_HIGH = 2.5
 
 
 @dataclass(frozen=True)

@@ -6,6 +6,13 @@ point-to-segment distance via :class:`~.geometry.SegmentIndex`, not the distance
 vertex, which is biased by the vertex spacing). A map given as polylines is first sampled every
 ``spacing`` metres, so the error is weighted by length, not by how many vertices a line has.
 
+Past the end of a lane line the lateral coordinate is only defined by extending the line: a
+point whose nearest foot is a lane's end point, at most ``max_overshoot`` (2 m) beyond it along
+the end segment, gets its distance to the extended end segment; farther out, its distance to
+the end point. Along parallel lanes the along-road registration is unobservable (see
+:mod:`.icp`), so a map shifted a metre along the road must not score a metre of lateral error
+at its ends; a fragment well past the end of every lane still counts in full.
+
 A policy could win on AME alone by returning almost nothing, so :func:`mapping_metrics` also
 reports the per-lane errors, the symmetric Chamfer distance and the *coverage*: the share of
 ground-truth lane length that lies within ``coverage_radius`` (0.5 m) of the map.
@@ -34,13 +41,27 @@ def _map_points(predicted, spacing: float) -> np.ndarray:
     return lane_points(list(predicted), spacing)[0]
 
 
-def lateral_errors(points: np.ndarray, ground_truth: list[LaneLine]) -> tuple[np.ndarray, np.ndarray]:
-    """Perpendicular distance ``(M,)`` of each point to the nearest GT lane, and that lane's index."""
-    q = _gt_index(ground_truth).query(as_points(points, "map points"))
-    return q.distance, q.line
+def _lateral(index: SegmentIndex, points: np.ndarray, max_overshoot: float) -> tuple[np.ndarray, np.ndarray]:
+    q = index.query(points)
+    d = q.distance.copy()
+    ends = ~q.interior
+    if ends.any():
+        v = points[ends] - q.foot[ends]
+        t = q.tangent[ends]
+        along = np.abs(np.einsum("ij,ij->i", v, t))
+        lat = np.abs(v[:, 0] * t[:, 1] - v[:, 1] * t[:, 0])
+        d[ends] = np.where(along <= max_overshoot, lat, d[ends])
+    return d, q.line
 
 
-def average_mapping_error(predicted, ground_truth: list[LaneLine], *, spacing: float = 0.5) -> float:
+def lateral_errors(points: np.ndarray, ground_truth: list[LaneLine], *, max_overshoot: float = 2.0
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """Lateral error ``(M,)`` of each point against the nearest GT lane, and that lane's index."""
+    return _lateral(_gt_index(ground_truth), as_points(points, "map points"), max_overshoot)
+
+
+def average_mapping_error(predicted, ground_truth: list[LaneLine], *, spacing: float = 0.5,
+                          max_overshoot: float = 2.0) -> float:
     """``e_AME`` in metres of a map (lane lines, or an ``(M, 2)`` point array) against ground truth.
 
     Returns ``nan`` for an empty map (there is no error to average; see coverage).
@@ -49,13 +70,16 @@ def average_mapping_error(predicted, ground_truth: list[LaneLine], *, spacing: f
     if len(pts) == 0:
         _gt_index(ground_truth)
         return math.nan
-    d, _ = lateral_errors(pts, ground_truth)
+    d, _ = lateral_errors(pts, ground_truth, max_overshoot=max_overshoot)
     return float(np.sqrt(np.mean(d**2)))
 
 
 def mapping_metrics(predicted, ground_truth: list[LaneLine], *, spacing: float = 0.5,
-                    coverage_radius: float = 0.5) -> dict:
+                    coverage_radius: float = 0.5, max_overshoot: float = 2.0) -> dict:
     """AME, per-lane RMSE, Chamfer distance and coverage of a map against ground truth.
+
+    The same lateral rule (``max_overshoot``) applies in both directions (map -> GT for AME,
+    GT -> map for coverage and the second half of the Chamfer distance).
 
     Returns a dict: ``ame`` (m, nan when empty), ``n_points``, ``per_lane`` ({GT lane id: {rmse,
     n_points}} for the lanes that received points), ``chamfer`` (mean of the two directed mean
@@ -71,16 +95,16 @@ def mapping_metrics(predicted, ground_truth: list[LaneLine], *, spacing: float =
         out["map_length"] = round(float(sum(lane.length for lane in predicted)), 3)
     if len(pts) == 0:
         return out
-    q = gt_idx.query(pts)
-    out["ame"] = float(np.sqrt(np.mean(q.distance**2)))
+    dist, line = _lateral(gt_idx, pts, max_overshoot)
+    out["ame"] = float(np.sqrt(np.mean(dist**2)))
     for i, lane in enumerate(ground_truth):
-        m = q.line == i
+        m = line == i
         if m.any():
-            out["per_lane"][lane.id] = {"rmse": float(np.sqrt(np.mean(q.distance[m] ** 2))), "n_points": int(m.sum())}
+            out["per_lane"][lane.id] = {"rmse": float(np.sqrt(np.mean(dist[m] ** 2))), "n_points": int(m.sum())}
     if isinstance(predicted, np.ndarray):  # a bare point set: distance to its nearest point
         d_back = cKDTree(pts).query(gt_pts)[0]
     else:
-        d_back = SegmentIndex([lane.points for lane in predicted]).query(gt_pts).distance
-    out["chamfer"] = float(0.5 * (q.distance.mean() + d_back.mean()))
+        d_back = _lateral(SegmentIndex([lane.points for lane in predicted]), gt_pts, max_overshoot)[0]
+    out["chamfer"] = float(0.5 * (dist.mean() + d_back.mean()))
     out["coverage"] = float((d_back <= coverage_radius).mean()) if len(gt_pts) else 0.0
     return out

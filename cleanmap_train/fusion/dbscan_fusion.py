@@ -16,13 +16,15 @@ Memory guard: sklearn's DBSCAN holds every point's eps-neighbourhood at once, wh
 dense clouds (10^6 points with hundreds of neighbours each). Points are first binned on a grid of
 side ``voxel_fraction * eps``; DBSCAN runs on the occupied cells' centroids with the cell counts
 as ``sample_weight`` (so ``min_samples`` still counts points), and each point takes its cell's
-label. The cost is then bounded by the area the lanes cover, not by the number of points.
+label. The cost is then bounded by the area the lanes cover, not by the number of points. It is
+an approximation: a centroid stands within ``0.35 * eps`` of its cell's points (half the cell
+diagonal at the default ``voxel_fraction = 0.5``), so neighbourhoods are exact only up to that.
 
 A cluster becomes polylines by ordering its points along their principal direction (numpy
-SVD) in bins of ``bin_length`` metres and tracking lines through the bins: inside a bin the
-lateral offsets split where they are more than ``line_gap`` apart, and each group continues the
-nearest track (DBSCAN is single-linkage: a few noisy points between two lanes chain them into
-one cluster, which must still give two lane lines). Each track takes the median lateral
+SVD) in bins of ``bin_length`` metres and tracking lines through the bins: points join the
+nearest track that passes within ``link_distance``, the rest start new tracks where their
+lateral offsets are more than ``line_gap`` apart (DBSCAN is single-linkage: a few noisy points
+between two lanes chain them into one cluster, which must still give two lane lines). Each track takes the median lateral
 position per bin, splits where no points fall for ``max_gap`` metres, is smoothed with a moving
 average and dropped when shorter than ``min_lane_length``. Clusters that curve by more than
 about 60 degrees inside one link area are not ordered correctly by this rule (the link areas
@@ -49,23 +51,23 @@ class DBSCANFusionConfig:
     """DBSCAN fusion settings (metres)."""
 
     eps: float | None = None  # fixed eps; None: from the point density
-    eps_scale: float = 1.5
+    eps_scale: float = 2.0  # eps holds ~2x the points that min_samples asks for, on average
     eps_min: float = 0.3
     eps_max: float = 1.2  # below half of a 3.5 m lane width, with room for lateral noise
     min_samples: int = 5
-    voxel_fraction: float = 0.25  # grid cell side as a fraction of eps (memory guard)
+    voxel_fraction: float = 0.5  # grid cell side as a fraction of eps (memory guard)
     include_prior: bool = True  # cluster the prior map's points too (the paper's setting)
     prior_spacing: float = 0.5  # m, sampling of prior lanes into points
     min_local_points: int = 5  # local-map points a cluster needs to become a lane
     min_maps_new_lane: int = 2  # local maps that must see a cluster holding no prior point
     bin_length: float = 1.0  # m, vertex spacing of fused polylines
     min_bin_points: int = 2
-    line_gap: float = 1.0  # m: lateral gap inside a bin that separates two lines of one cluster
-    link_distance: float = 0.8  # m: largest lateral step of a line track from one bin to the next
+    line_gap: float = 1.0  # m: lateral gap inside a bin that separates two new lines of one cluster
+    link_distance: float = 0.8  # m: points this close to a track's predicted position continue it
     max_gap: float = 3.0  # m without points that splits a lane
     smoothing_window: int = 3  # bins, moving average of the lateral position
     min_lane_length: float = 3.0  # m
-    density_sample: int = 20000  # points used to estimate the density
+    density_sample: int = 5000  # points used to estimate the density
 
     def __post_init__(self):
         if self.eps is not None and self.eps <= 0:
@@ -114,7 +116,8 @@ def estimate_eps(points: np.ndarray, config: DBSCANFusionConfig, rng: np.random.
 def _voxel_dbscan(points: np.ndarray, eps: float, min_samples: int, voxel: float) -> np.ndarray:
     """DBSCAN labels of ``points`` computed on voxel centroids weighted by their counts."""
     cells = np.floor((points - points.min(axis=0)) / voxel).astype(np.int64)
-    _, inverse, counts = np.unique(cells, axis=0, return_inverse=True, return_counts=True)
+    key = cells[:, 0] * (int(cells[:, 1].max()) + 1) + cells[:, 1]  # one integer per cell: a fast 1D unique
+    _, inverse, counts = np.unique(key, return_inverse=True, return_counts=True)
     inverse = inverse.reshape(-1)
     centroids = np.zeros((len(counts), 2))
     np.add.at(centroids, inverse, points)
@@ -124,42 +127,58 @@ def _voxel_dbscan(points: np.ndarray, eps: float, min_samples: int, voxel: float
     return labels[inverse]
 
 
+def _sorted_median(a: np.ndarray) -> float:
+    """Median of an already sorted 1D array (np.median's overhead dominates on tiny arrays)."""
+    m = len(a) // 2
+    return float(a[m] if len(a) % 2 else 0.5 * (a[m - 1] + a[m]))
+
+
 def _track_lines(s: np.ndarray, lat: np.ndarray, config: DBSCANFusionConfig) -> list[tuple[np.ndarray, np.ndarray]]:
     """Line tracks through points given in a cluster's principal frame ``(s, lat)``.
 
-    In every bin of ``bin_length`` along ``s`` the lateral offsets are split into groups wherever
-    two sorted neighbours are more than ``line_gap`` apart; a group (with at least
-    ``min_bin_points`` points) continues the nearest track that ended within ``max_gap`` and
-    ``link_distance`` laterally, else it starts a new track. Returns per track the arrays of
-    group medians ``(s, lat)``, ordered along ``s``.
+    Bins of ``bin_length`` are visited along ``s``. Each point of a bin joins the nearest live
+    track (one that ended less than ``max_gap`` before) if it lies within ``link_distance`` of the
+    track's predicted lateral position (linear extrapolation of its last two steps); a track
+    that gets at least ``min_bin_points`` points continues with their medians. The remaining
+    points split into groups wherever two sorted lateral neighbours are more than ``line_gap``
+    apart, and each group of ``min_bin_points`` or more starts a new track. Returns per track the
+    arrays of medians ``(s, lat)``, ordered along ``s``.
     """
     b = np.floor((s - s.min()) / config.bin_length).astype(np.int64)
     order = np.lexsort((lat, b))
     b, s, lat = b[order], s[order], lat[order]
-    uniq, start, count = np.unique(b, return_index=True, return_counts=True)
-    tracks: list[dict] = []
+    _, start, count = np.unique(b, return_index=True, return_counts=True)
+    ts: list[list[float]] = []
+    tl: list[list[float]] = []
     for i0, k in zip(start, count):
-        ls, ss = lat[i0:i0 + k], s[i0:i0 + k]  # sorted by lateral offset inside the bin
-        cuts = np.flatnonzero(np.diff(ls) > config.line_gap) + 1
-        groups = [(float(np.median(gs)), float(np.median(gl)))
-                  for gs, gl in zip(np.split(ss, cuts), np.split(ls, cuts)) if len(gl) >= config.min_bin_points]
-        taken: set[int] = set()
-        for gs, gl in sorted(groups, key=lambda g: g[1]):
-            best, best_d = None, config.link_distance
-            for t_idx, tr in enumerate(tracks):
-                if t_idx in taken or gs - tr["s"][-1] > config.max_gap:
-                    continue
-                d = abs(tr["l"][-1] - gl)
-                if d <= best_d:
-                    best, best_d = t_idx, d
-            if best is None:
-                tracks.append({"s": [gs], "l": [gl]})
-                taken.add(len(tracks) - 1)
-            else:
-                tracks[best]["s"].append(gs)
-                tracks[best]["l"].append(gl)
-                taken.add(best)
-    return [(np.array(t["s"]), np.array(t["l"])) for t in tracks]
+        ss, ls = s[i0:i0 + k], lat[i0:i0 + k]  # sorted by lateral offset inside the bin
+        here = float(ss.mean())
+        live = [t for t in range(len(ts)) if here - ts[t][-1] <= config.max_gap]
+        free = np.ones(k, dtype=bool)
+        if live:
+            pred = []
+            for t in live:
+                slope = 0.0
+                if len(ts[t]) >= 2 and ts[t][-1] > ts[t][-2]:
+                    slope = float(np.clip((tl[t][-1] - tl[t][-2]) / (ts[t][-1] - ts[t][-2]), -0.5, 0.5))
+                pred.append(tl[t][-1] + slope * (here - ts[t][-1]))
+            d = np.abs(ls[:, None] - np.asarray(pred)[None, :])
+            nearest = np.argmin(d, axis=1)
+            ok = d[np.arange(k), nearest] <= config.link_distance
+            for j, t in enumerate(live):
+                sel = ok & (nearest == j)
+                if sel.sum() >= config.min_bin_points:
+                    ts[t].append(float(ss[sel].mean()))
+                    tl[t].append(_sorted_median(ls[sel]))
+                    free &= ~sel
+        if free.sum() >= config.min_bin_points:
+            fs, fl = ss[free], ls[free]
+            cuts = np.flatnonzero(np.diff(fl) > config.line_gap) + 1
+            for gs, gl in zip(np.split(fs, cuts), np.split(fl, cuts)):
+                if len(gl) >= config.min_bin_points:
+                    ts.append([float(gs.mean())])
+                    tl.append([_sorted_median(gl)])
+    return [(np.array(a), np.array(c)) for a, c in zip(ts, tl)]
 
 
 def cluster_to_polylines(points: np.ndarray, config: DBSCANFusionConfig) -> list[np.ndarray]:

@@ -18,6 +18,13 @@ not updated ("solution remapping": the estimate keeps its initial value there) a
 reports ``degenerate=True`` with that ``weak_direction``. Point-to-point has no such guard: it
 slides along the road following the vertex sampling.
 
+Robust refinement (``robust="tukey"``): the prior is out of date by construction (shifted,
+added, deleted lanes), and a shifted lane pulls a least-squares fit towards itself. After the
+trimmed iterations converge, ICP continues with Tukey biweights (IRLS) on the residuals, with
+the cut-off ``c = max(robust_scale_min, 4.685 * 1.4826 * median|r|)``: correspondences on a
+lane that moved by more than a few noise widths get weight 0. It cannot start that way: while
+the pose error is still metres every residual is large.
+
 Stopping follows Open3D's ``ICPConvergenceCriteria``: stop when both the fitness and the inlier
 RMSE change by less than ``relative_fitness`` / ``relative_rmse`` between two iterations (Open3D
 compares absolute differences despite the names), or after ``max_iterations``. ``fitness`` is the
@@ -47,9 +54,11 @@ class ICPConfig:
     max_iterations: int = 50
     relative_fitness: float = 1e-6  # Open3D default
     relative_rmse: float = 1e-6  # Open3D default
-    max_points: int = 5000  # source points used for estimation (random subset); all are transformed
+    max_points: int = 2000  # source points used for estimation (random subset); all are transformed
     degeneracy_ratio: float = 1e-2  # eigenvalue ratio below which a direction is left unchanged
     target_spacing: float = 0.25  # m, sampling of prior lane lines into target points
+    robust: Literal["none", "tukey"] = "tukey"  # refinement after convergence (see the module docstring)
+    robust_scale_min: float = 0.1  # m, smallest Tukey cut-off
     seed: int = 0  # for the source subsample
 
     def __post_init__(self):
@@ -111,13 +120,17 @@ def rigid_transform(angle_rad: float, translation) -> np.ndarray:
     return np.array([[c, -s, t[0]], [s, c, t[1]], [0.0, 0.0, 1.0]])
 
 
-def rigid_fit_svd(source: np.ndarray, target: np.ndarray) -> np.ndarray:
-    """Closed-form least-squares rigid transform ``source -> target`` of paired points (Kabsch).
+def rigid_fit_svd(source: np.ndarray, target: np.ndarray, weights: np.ndarray | None = None) -> np.ndarray:
+    """Closed-form (weighted) least-squares rigid transform ``source -> target`` of paired points
+    (Kabsch / Umeyama without scale).
 
-    ``source``, ``target``: ``(N, 2)`` with ``N >= 2``. Reflections are excluded.
+    ``source``, ``target``: ``(N, 2)`` with ``N >= 2``; ``weights (N,)`` non-negative. Reflections
+    are excluded.
     """
-    ps, qs = source.mean(axis=0), target.mean(axis=0)
-    h = (source - ps).T @ (target - qs)
+    w = np.ones(len(source)) if weights is None else np.asarray(weights, dtype=np.float64)
+    w = w / w.sum()
+    ps, qs = w @ source, w @ target
+    h = ((source - ps) * w[:, None]).T @ (target - qs)
     u, _, vt = np.linalg.svd(h)
     d = np.sign(np.linalg.det(vt.T @ u.T)) or 1.0
     r = vt.T @ np.diag([1.0, d]) @ u.T
@@ -127,14 +140,17 @@ def rigid_fit_svd(source: np.ndarray, target: np.ndarray) -> np.ndarray:
     return out
 
 
-def _line_system(p: np.ndarray, q: np.ndarray, n: np.ndarray):
-    """Normal equations of the point-to-line step about the centroid of ``p``; rotation scaled."""
-    c = p.mean(axis=0)
+def _line_system(p: np.ndarray, q: np.ndarray, n: np.ndarray, w: np.ndarray | None = None):
+    """(Weighted) normal equations of the point-to-line step about the centroid of ``p``; the
+    rotation is scaled by the points' RMS radius so that all three unknowns are in metres."""
+    w = np.ones(len(p)) if w is None else w
+    c = (w @ p) / w.sum()
     pc = p - c
-    radius = float(np.sqrt((pc**2).sum(axis=1).mean())) or 1.0
+    radius = float(np.sqrt((w @ (pc**2).sum(axis=1)) / w.sum())) or 1.0
     a = np.column_stack([n[:, 0], n[:, 1], (pc[:, 0] * n[:, 1] - pc[:, 1] * n[:, 0]) / radius])
     b = -np.einsum("ij,ij->i", p - q, n)
-    return a.T @ a, a.T @ b, c, radius
+    aw = a * w[:, None]
+    return aw.T @ a, aw.T @ b, c, radius
 
 
 def _eig(h: np.ndarray):
@@ -142,9 +158,10 @@ def _eig(h: np.ndarray):
     return np.maximum(w, 0.0), v
 
 
-def point_to_line_step(p, q, n, degeneracy_ratio: float):
-    """One Gauss-Newton point-to-line step; returns ``(transform, eigenvalues, weak mask, vectors)``."""
-    h, g, c, radius = _line_system(p, q, n)
+def point_to_line_step(p, q, n, degeneracy_ratio: float, weights: np.ndarray | None = None):
+    """One (weighted) Gauss-Newton point-to-line step; returns ``(transform, eigenvalues, weak
+    mask, eigenvectors)``."""
+    h, g, c, radius = _line_system(p, q, n, weights)
     w, v = _eig(h)
     weak = w < degeneracy_ratio * max(w.max(), 1e-300)
     inv = np.where(weak, 0.0, 1.0 / np.where(weak, 1.0, w))
@@ -215,24 +232,38 @@ def icp(source, target, target_normals=None, *, init: np.ndarray | None = None,
 
     cur, ok, j, res, fit, rmse = evaluate(transform)
     converged, iterations = False, 0
-    for it in range(config.max_iterations):
-        idx = np.flatnonzero(ok)
-        if len(idx) < 3:
-            break
-        if config.trim_fraction < 1:
-            keep = max(3, int(np.ceil(config.trim_fraction * len(idx))))
-            idx = idx[np.argsort(np.abs(res[idx]), kind="stable")[:keep]]
-        if config.method == "point_to_line":
-            step, _, _, _ = point_to_line_step(cur[idx], tgt[j[idx]], nrm[j[idx]], config.degeneracy_ratio)
-        else:
-            step = rigid_fit_svd(cur[idx], tgt[j[idx]])
-        transform = step @ transform
-        prev_fit, prev_rmse = fit, rmse
-        cur, ok, j, res, fit, rmse = evaluate(transform)
-        iterations = it + 1
-        if abs(fit - prev_fit) < config.relative_fitness and abs(rmse - prev_rmse) < config.relative_rmse:
-            converged = True
-            break
+    stages = ("trimmed",) if config.robust == "none" else ("trimmed", "tukey")
+    for stage in stages:
+        converged = False
+        for _ in range(config.max_iterations):
+            idx = np.flatnonzero(ok)
+            if len(idx) < 3:
+                break
+            weights = None
+            if stage == "trimmed" and config.trim_fraction < 1:
+                keep = max(3, int(np.ceil(config.trim_fraction * len(idx))))
+                idx = idx[np.argsort(np.abs(res[idx]), kind="stable")[:keep]]
+            elif stage == "tukey":
+                cut = max(config.robust_scale_min, 4.685 * 1.4826 * float(np.median(np.abs(res[idx]))))
+                u = res[idx] / cut
+                weights = np.where(np.abs(u) < 1, (1 - u**2) ** 2, 0.0)
+                idx, weights = idx[weights > 0], weights[weights > 0]
+                if len(idx) < 3:
+                    break
+            if config.method == "point_to_line":
+                step, _, _, _ = point_to_line_step(cur[idx], tgt[j[idx]], nrm[j[idx]], config.degeneracy_ratio,
+                                                   weights)
+            else:
+                step = rigid_fit_svd(cur[idx], tgt[j[idx]], weights)
+            transform = step @ transform
+            prev_fit, prev_rmse = fit, rmse
+            cur, ok, j, res, fit, rmse = evaluate(transform)
+            iterations += 1
+            if abs(fit - prev_fit) < config.relative_fitness and abs(rmse - prev_rmse) < config.relative_rmse:
+                converged = True
+                break
+        if stage == "trimmed" and not converged:
+            break  # refine only a converged alignment
     eig = np.zeros(3)
     degenerate, weak_dir = False, None
     if nrm is not None and ok.sum() >= 3:

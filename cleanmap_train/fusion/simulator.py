@@ -211,7 +211,7 @@ def _checked_confidences(source: ConfidenceSource, traversal: Traversal, rng: np
     if bad.any():
         i = int(np.flatnonzero(bad)[0])
         raise ValueError(f"confidence source {type(source).__name__}: traversal {traversal.local_map_id} "
-                         f"image {i} has confidence {c[i]!r}, outside [0, 10]")
+                         f"image {i} has confidence {float(c[i])!r}, outside [0, 10]")
     return c
 
 

@@ -277,12 +277,14 @@ class CleanMapModel(nn.Module):
         return {"inputs_embeds": embeds, "attention_mask": batch["attention_mask"],
                 "position_ids": batch["position_ids"], "labels": batch["labels"]}
 
-    def forward(self, pixel_values: torch.Tensor, input_ids: torch.Tensor, attention_mask: torch.Tensor,
+    def forward(self, pixel_values: torch.Tensor | None, input_ids: torch.Tensor, attention_mask: torch.Tensor,
                 image_mask: torch.Tensor, labels: torch.Tensor | None = None,
-                position_ids: torch.Tensor | None = None, **llm_kwargs):
+                position_ids: torch.Tensor | None = None, image_embeds: torch.Tensor | None = None,
+                **llm_kwargs):
         """Teacher-forced pass; returns the transformers ``CausalLMOutputWithPast`` (``.loss`` when
-        ``labels`` are given: cross-entropy over the answer + EOS tokens only)."""
-        embeds = self.embed_inputs(input_ids, image_mask, pixel_values=pixel_values)
+        ``labels`` are given: cross-entropy over the answer + EOS tokens only). Give
+        ``pixel_values`` (B, 3, S, S) or precomputed ``image_embeds`` (B, N_img, D)."""
+        embeds = self.embed_inputs(input_ids, image_mask, pixel_values=pixel_values, image_embeds=image_embeds)
         return self.llm(inputs_embeds=embeds, attention_mask=attention_mask, position_ids=position_ids,
                         labels=labels, **llm_kwargs)
 

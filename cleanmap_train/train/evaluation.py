@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import torch
 import torch.nn.functional as F
+from accelerate.utils import DistributedType
 
 from .. import confidence
 from ..factors import FACTOR_KEYS, LANE_CLARITY_NEGATIVE, LANE_CLARITY_POSITIVE, SCORE_MAX, SCORE_MIN
@@ -34,61 +35,89 @@ def sequence_log_likelihood(logits: torch.Tensor, labels: torch.Tensor) -> tuple
     return (picked * mask).sum(-1), mask.sum(-1)
 
 
-def candidate_log_likelihoods(model, prompt_tokenizer: PromptTokenizer, pixel_values: torch.Tensor,
+def image_inputs(model, pixel_values: torch.Tensor, sharded: bool) -> dict[str, torch.Tensor | None]:
+    """The image part of a forward call: embeddings computed once (``image_embeds``), or, when
+    FSDP shards the tower inside its root unit (``sharded``), the pixels for a full forward."""
+    if sharded:
+        return {"pixel_values": pixel_values, "image_embeds": None}
+    return {"pixel_values": None, "image_embeds": model.encode_images(pixel_values)}
+
+
+def _select(images: dict, rows: list[int], repeat: int = 1) -> dict:
+    return {k: None if v is None else v[rows].repeat_interleave(repeat, dim=0) for k, v in images.items()}
+
+
+def candidate_log_likelihoods(model, prompt_tokenizer: PromptTokenizer, images: dict,
                               prompts: list[str], candidates: tuple[str, ...]) -> torch.Tensor:
     """Whole-sequence log-likelihoods (B, K) of each candidate answer (+ EOS) after each prompt.
 
-    ``model`` is the (possibly accelerate-wrapped) :class:`CleanMapModel`; its ``forward`` is
-    used so every distributed wrapper works. Each image is repeated once per candidate.
+    ``model`` is the (possibly accelerate-wrapped) :class:`CleanMapModel`, called through its
+    ``forward``; ``images`` (see :func:`image_inputs`, B rows) are repeated once per candidate.
     """
     k = len(candidates)
     batch = prompt_tokenizer.batch([p for p in prompts for _ in candidates], list(candidates) * len(prompts))
-    device = pixel_values.device
+    device = next(v for v in images.values() if v is not None).device
     batch = {name: t.to(device) for name, t in batch.items()}
-    out = model(pixel_values=pixel_values.repeat_interleave(k, dim=0), **batch)
+    out = model(**_select(images, list(range(len(prompts))), k), **batch)
     ll, _ = sequence_log_likelihood(out.logits, batch["labels"])
     return ll.view(len(prompts), k)
 
 
 @torch.no_grad()
 def evaluate(model, prompt_tokenizer: PromptTokenizer, dataset, batch_size: int, accelerator) -> dict[str, float]:
-    """Held-out metrics over ``dataset`` (a :class:`TaskExampleDataset`), sharded across processes."""
-    was_training = model.training
-    model.eval()
+    """Held-out metrics over ``dataset`` (a :class:`TaskExampleDataset`), sharded across processes.
+
+    Outside FSDP the unwrapped model is used (no collective per forward, so processes may run
+    different numbers of batches); under FSDP the wrapped one, with every process running the
+    same number of batches (padding items count zero).
+    """
+    sharded = accelerator.distributed_type == DistributedType.FSDP
+    net = model if sharded else accelerator.unwrap_model(model)
+    was_training = net.training
+    net.eval()
     device = accelerator.device
     tasks = sorted({ex.task for ex in dataset.examples})
     # per task: [loss_sum, tokens, abs_err_sum, n_scored, correct, n_clarity]
     sums = torch.zeros(len(tasks), 6, dtype=torch.float64, device=device)
-    idx = list(range(accelerator.process_index, len(dataset), accelerator.num_processes))
+    n_proc = accelerator.num_processes
+    per_proc = -(-len(dataset) // n_proc)
+    idx = [i if i < len(dataset) else -1 for i in range(accelerator.process_index, per_proc * n_proc, n_proc)]
     for start in range(0, len(idx), batch_size):
-        items = [dataset[i] for i in idx[start:start + batch_size]]
-        pixels = torch.stack([it["pixel_values"] for it in items]).to(device)
+        chunk = idx[start:start + batch_size]
+        items = [dataset[i if i >= 0 else 0] for i in chunk]
+        weight = [1.0 if i >= 0 else 0.0 for i in chunk]
+        images = image_inputs(net, torch.stack([it["pixel_values"] for it in items]).to(device), sharded)
         prompts = [it["prompt"] for it in items]
         batch = {k: v.to(device) for k, v in prompt_tokenizer.batch(prompts, [it["answer"] for it in items]).items()}
-        ll, n_tok = sequence_log_likelihood(model(pixel_values=pixels, **batch).logits, batch["labels"])
+        out = net(**images, **batch)
+        ll, n_tok = sequence_log_likelihood(out.logits, batch["labels"])
         for j, it in enumerate(items):
             t = tasks.index(it["task"])
-            sums[t, 0] -= ll[j].double()
-            sums[t, 1] += n_tok[j]
+            sums[t, 0] -= weight[j] * ll[j].double()
+            sums[t, 1] += weight[j] * n_tok[j]
         for kind, candidates in (("score", SCORE_ANSWERS), ("clarity", CLARITY_ANSWERS)):
             sel = [j for j, it in enumerate(items)
                    if (it["task"] in FACTOR_KEYS if kind == "score" else it["task"] == "lane_clarity")]
-            if not sel:
+            # under FSDP every process runs every pass on every row (collectives must match)
+            rows = list(range(len(items))) if sharded else sel
+            if not rows:
                 continue
-            cand = candidate_log_likelihoods(model, prompt_tokenizer, pixels[sel], [prompts[j] for j in sel], candidates)
+            cand = candidate_log_likelihoods(net, prompt_tokenizer, _select(images, rows),
+                                             [prompts[j] for j in rows], candidates)
+            cand = cand[[rows.index(j) for j in sel]]
             if kind == "score":
                 expected = confidence.expected_score(confidence.score_distribution(cand.double()))
                 for e, j in zip(expected.tolist(), sel):
                     t = tasks.index(items[j]["task"])
-                    sums[t, 2] += abs(e - float(items[j]["answer"]))
-                    sums[t, 3] += 1
+                    sums[t, 2] += weight[j] * abs(e - float(items[j]["answer"]))
+                    sums[t, 3] += weight[j]
             else:
                 for c, j in zip(cand.argmax(-1).tolist(), sel):
                     t = tasks.index("lane_clarity")
-                    sums[t, 4] += float(candidates[c] == items[j]["answer"])
-                    sums[t, 5] += 1
+                    sums[t, 4] += weight[j] * float(candidates[c] == items[j]["answer"])
+                    sums[t, 5] += weight[j]
     sums = accelerator.reduce(sums, reduction="sum")
-    model.train(was_training)
+    net.train(was_training)
     total = sums.sum(0)
     metrics = {"eval_loss": float(total[0] / total[1].clamp(min=1)), "eval_examples": int(len(dataset))}
     if total[3] > 0:

@@ -43,9 +43,18 @@ def test_coverage_and_chamfer_expose_a_tiny_map():
     half = [LaneLine("h", gt[0].points[: len(gt[0].points) // 2 + 1])]  # the first 30 m of one lane
     m = mapping_metrics(half, gt)
     assert m["ame"] == pytest.approx(0.0, abs=1e-12)
-    assert m["coverage"] == pytest.approx(0.25, abs=0.01)
+    # 61 of 242 GT samples (0.5 m) lie on the recovered 30 m, 4 more within the 2 m end overshoot
+    assert m["coverage"] == pytest.approx(65 / 242)
     assert m["chamfer"] > 1.0
     assert set(m["per_lane"]) == {"L0"}
+
+
+def test_along_road_overshoot_is_not_lateral_error():
+    gt = straight_lanes(offsets=(0.0,))  # x in [-30, 30]
+    slid = [gt[0].translated([1.5, 0.1])]  # along-road registration error 1.5 m, lateral 0.1 m
+    assert average_mapping_error(slid, gt) == pytest.approx(0.1)
+    far = [gt[0].translated([10.0, 0.1])]  # 10 m past the end: counts as distance to the end point
+    assert average_mapping_error(far, gt) > 1.0
 
 
 def test_empty_map_and_empty_ground_truth():

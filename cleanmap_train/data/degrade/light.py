@@ -144,11 +144,13 @@ def illumination(frame: Frame, severity: float, rng: np.random.Generator, *, mod
         yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
         dist = np.hypot(xx - sun_u, yy - sun_v) / w
         flare = np.exp(-dist / (0.15 + 0.35 * u))[..., None]
-        img = img + u * (0.35 + 0.65 * flare)
+        img = img + 0.6 * u * (0.25 + 0.75 * flare)
         img = 1.0 - (1.0 - np.clip(img, 0, 1)) * (1.0 - 0.5 * u * flare)
     elif mode == "shadows":
         coverage = 0.15 + 0.7 * u
-        shadow = (field < np.quantile(field, coverage)).astype(np.float32)
+        ground = np.zeros((h, w), bool)
+        ground[int(np.ceil(frame.horizon_row())):, :] = True  # shadows fall on the ground, not the sky
+        shadow = ((field < np.quantile(field, coverage)) & ground).astype(np.float32)
         shadow = cv2.GaussianBlur(shadow, (0, 0), 0.6 + 0.002 * w)  # hard edges, slight penumbra
         gain = (1.0 - 0.9 * u) * shadow + (1.0 + 0.5 * u) * (1.0 - shadow)
         cool = 1.0 + np.array([-0.05, 0.0, 0.08], np.float32) * shadow[..., None] * u  # skylight in shadow

@@ -1,0 +1,247 @@
+"""``cleanmap data {synth,degrade,import,validate,contact-sheet}``: make, import and check datasets.
+
+Thin wrappers over :mod:`cleanmap_train.data`; every dataset is written with
+``Dataset.save_to_disk`` plus a ``README.md`` dataset card, and its label histogram is printed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import shlex
+import shutil
+import sys
+import time
+from pathlib import Path
+
+from ..data.conditions import CONDITIONS
+
+_DATASET_MARKERS = ("dataset_info.json", "state.json")
+
+
+def _positive(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
+    return v
+
+
+def _size(text: str) -> int:
+    v = _positive(text)
+    if v < 16:
+        raise argparse.ArgumentTypeError(f"image size must be at least 16, got {v}")
+    return v
+
+
+def register(sub) -> None:
+    p = sub.add_parser("data", help="make, import, validate and look at datasets",
+                       description="Make synthetic or degraded datasets, import fleet annotations, validate, view.")
+    dsub = p.add_subparsers(dest="data_command", required=True, metavar="SUBCOMMAND")
+
+    s = dsub.add_parser("synth", help="generate a labelled synthetic dataset")
+    s.add_argument("--out", type=Path, required=True, help="output dataset directory")
+    s.add_argument("--n", type=_positive, required=True, help="number of images")
+    s.add_argument("--seed", type=int, required=True, help="seed (same seed, same bytes)")
+    s.add_argument("--image-size", type=_size, default=448, help="square image side in pixels (default 448)")
+    s.add_argument("--conditions", nargs="+", choices=CONDITIONS, default=None, metavar="COND",
+                   help=f"conditions to generate (default all: {' '.join(CONDITIONS)})")
+    s.add_argument("--num-proc", type=_positive, default=1, help="worker processes (same output)")
+    s.add_argument("--overwrite", action="store_true", help="replace an existing dataset at --out")
+    s.set_defaults(func=run_synth)
+
+    d = dsub.add_parser("degrade", help="degrade real photos with lane masks into a labelled dataset")
+    d.add_argument("--images", type=Path, required=True, help="folder of road photos")
+    d.add_argument("--masks", type=Path, required=True, help="folder of lane masks (same file stems; non-zero = lane)")
+    d.add_argument("--out", type=Path, required=True, help="output dataset directory")
+    d.add_argument("--n-per-image", type=_positive, required=True, help="degraded variants per photo")
+    d.add_argument("--seed", type=int, required=True, help="seed (same seed, same bytes)")
+    d.add_argument("--image-size", type=_size, default=None, help="resize photos to a square of this side first")
+    d.add_argument("--conditions", nargs="+", choices=CONDITIONS, default=None, metavar="COND",
+                   help="conditions to sample (default all)")
+    d.add_argument("--overwrite", action="store_true", help="replace an existing dataset at --out")
+    d.set_defaults(func=run_degrade)
+
+    i = dsub.add_parser("import", help="import fleet annotations (JSONL or CSV)")
+    i.add_argument("--annotations", type=Path, required=True, help="annotation file (.jsonl or .csv)")
+    i.add_argument("--images-root", type=Path, required=True, help="folder the image paths are relative to")
+    i.add_argument("--out", type=Path, required=True, help="output dataset directory")
+    i.add_argument("--skip-invalid", action="store_true",
+                   help="write the valid rows and list rejected ones in OUT/rejected.jsonl (default: stop)")
+    i.add_argument("--overwrite", action="store_true", help="replace an existing dataset at --out")
+    i.set_defaults(func=run_import)
+
+    v = dsub.add_parser("validate", help="check a saved dataset against the schema")
+    v.add_argument("dir", type=Path, help="dataset directory (save_to_disk format)")
+    v.add_argument("--no-images", action="store_true", help="skip decoding every image")
+    v.set_defaults(func=run_validate)
+
+    c = dsub.add_parser("contact-sheet", help="write a PNG grid of images to look at")
+    c.add_argument("--out", type=Path, required=True, help="output PNG file")
+    c.add_argument("--dataset", type=Path, default=None,
+                   help="make the sheet from this saved dataset (default: from the generator)")
+    c.add_argument("--image-size", type=_size, default=128, help="cell size in pixels (default 128)")
+    c.add_argument("--seed", type=int, default=0, help="generator seed (default 0)")
+    c.add_argument("--per-cell", type=_positive, default=2, help="scenes per condition and severity (default 2)")
+    c.add_argument("--severities", type=int, nargs="+", default=None, metavar="S",
+                   help="severities of the columns (default 0 2 4 6 8 10)")
+    c.add_argument("--per-condition", type=_positive, default=8, help="with --dataset: images per condition")
+    c.set_defaults(func=run_contact_sheet)
+    p.set_defaults(func=lambda args: p.print_help() or 2)
+
+
+# --------------------------------------------------------------------------- helpers
+def _prepare_out(out: Path, overwrite: bool) -> None:
+    """Refuse to write into a non-empty folder unless it is a dataset and --overwrite is given."""
+    from . import UsageError
+
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"--out {out}: exists and is not a directory")
+    if out.is_dir() and any(out.iterdir()):
+        if not overwrite:
+            raise UsageError(f"--out {out}: directory is not empty (use --overwrite to replace a dataset)")
+        if not any((out / m).exists() for m in _DATASET_MARKERS):
+            raise UsageError(f"--out {out}: --overwrite only replaces a saved dataset; this folder is not one")
+        shutil.rmtree(out)
+
+
+def _command_line(argv_tail: str) -> str:
+    return "cleanmap data " + argv_tail
+
+
+def _save(ds, out: Path, *, kind: str, command: str, parameters: dict) -> None:
+    from ..data.cards import dataset_card
+    from ..data.labels import histogram_table
+
+    ds.save_to_disk(str(out))
+    (out / "README.md").write_text(dataset_card(ds, kind=kind, command=command, parameters=parameters))
+    print(f"wrote {len(ds)} rows to {out} (dataset card: {out / 'README.md'})")
+    print("label histogram (counts of each value 0..10, nulls; label-derived GCS/DPCS bins):")
+    print(histogram_table(ds))
+
+
+def _quoted(parts: list[str]) -> str:
+    return " ".join(shlex.quote(str(p)) for p in parts)
+
+
+# --------------------------------------------------------------------------- commands
+def run_synth(args) -> int:
+    from ..data.synth import generate_dataset
+
+    _prepare_out(args.out, args.overwrite)
+    t0 = time.perf_counter()
+    ds = generate_dataset(args.n, args.seed, args.image_size, args.conditions, num_proc=args.num_proc)
+    seconds = time.perf_counter() - t0
+    conds = args.conditions or list(CONDITIONS)
+    cmd = _command_line(_quoted(["synth", "--out", args.out, "--n", args.n, "--seed", args.seed,
+                                 "--image-size", args.image_size, "--conditions", *conds]))
+    _save(ds, args.out, kind="synthetic", command=cmd,
+          parameters={"n": args.n, "seed": args.seed, "image_size": args.image_size, "conditions": " ".join(conds)})
+    print(f"generated in {seconds:.1f} s ({1000 * seconds / args.n:.1f} ms per image)")
+    return 0
+
+
+def run_degrade(args) -> int:
+    from ..data.photos import PhotoError, degrade_photos, pair_images_and_masks
+    from . import UsageError
+
+    try:
+        pairs = pair_images_and_masks(args.images, args.masks)
+        _prepare_out(args.out, args.overwrite)
+        ds = degrade_photos(pairs, args.n_per_image, args.seed, args.conditions, args.image_size)
+    except PhotoError as e:
+        raise UsageError(str(e)) from None
+    cmd = _command_line(_quoted(["degrade", "--images", args.images, "--masks", args.masks, "--out", args.out,
+                                 "--n-per-image", args.n_per_image, "--seed", args.seed]))
+    _save(ds, args.out, kind="degraded", command=cmd,
+          parameters={"photos": len(pairs), "n_per_image": args.n_per_image, "seed": args.seed,
+                      "image_size": args.image_size or "original",
+                      "conditions": " ".join(args.conditions or CONDITIONS)})
+    return 0
+
+
+def run_import(args) -> int:
+    from ..data.importers import AnnotationError, import_annotations, write_rejected
+    from ..data.synth import rows_to_dataset
+    from . import UsageError
+
+    try:
+        result = import_annotations(args.annotations, args.images_root, skip_invalid=args.skip_invalid)
+    except AnnotationError as e:
+        for problem in e.problems[:-1]:
+            print(problem, file=sys.stderr)
+        last = e.problems[-1]
+        hint = "; nothing was written" + ("" if len(e.problems) == 1 and "no annotation rows" in last
+                                          else " (use --skip-invalid to import the valid rows)")
+        raise UsageError(f"{last}{hint}" if len(e.problems) == 1 else
+                         f"{last}; {len(e.problems)} bad rows{hint}") from None
+    _prepare_out(args.out, args.overwrite)
+    args.out.mkdir(parents=True, exist_ok=True)
+    if result.rejected:
+        write_rejected(result.rejected, args.out / "rejected.jsonl")
+    print(f"read {result.n_read} rows from {args.annotations}: imported {len(result.rows)}, "
+          f"rejected {len(result.rejected)}" + (f" (reasons in {args.out / 'rejected.jsonl'})" if result.rejected else ""))
+    if not result.rows:
+        raise UsageError(f"{args.annotations}: no valid rows to import (see {args.out / 'rejected.jsonl'})")
+    ds = rows_to_dataset(result.rows)
+    cmd = _command_line(_quoted(["import", "--annotations", args.annotations, "--images-root", args.images_root,
+                                 "--out", args.out] + (["--skip-invalid"] if args.skip_invalid else [])))
+    _save(ds, args.out, kind="fleet", command=cmd,
+          parameters={"annotations": args.annotations, "rows_read": result.n_read,
+                      "rows_imported": len(result.rows), "rows_rejected": len(result.rejected)})
+    return 0
+
+
+def run_validate(args) -> int:
+    import datasets
+
+    from ..data.labels import histogram_table
+    from ..data.schema import validate_dataset
+    from . import UsageError
+
+    if not args.dir.is_dir():
+        raise UsageError(f"{args.dir}: no such dataset directory")
+    try:
+        ds = datasets.load_from_disk(str(args.dir))
+    except Exception as e:  # noqa: BLE001 - datasets raises several types for a non-dataset folder
+        raise UsageError(f"{args.dir}: not a saved dataset ({type(e).__name__}: {e})") from None
+    if not isinstance(ds, datasets.Dataset):
+        raise UsageError(f"{args.dir}: holds a DatasetDict; validate one split directory")
+    problems = validate_dataset(ds, decode_images=not args.no_images)
+    if problems:
+        for p in problems[:-1]:
+            print(f"{args.dir}: {p}", file=sys.stderr)
+        raise UsageError(f"{args.dir}: {problems[-1]} ({len(problems)} problem(s) in all)")
+    print(f"{args.dir}: valid, {len(ds)} rows" + ("" if args.no_images else ", all images decode"))
+    print(histogram_table(ds))
+    return 0
+
+
+def run_contact_sheet(args) -> int:
+    from ..data.contact_sheet import DEFAULT_SEVERITIES, dataset_sheet, generator_sheet, save_png
+    from . import UsageError
+
+    if args.dataset is not None:
+        import datasets
+
+        try:
+            ds = datasets.load_from_disk(str(args.dataset))
+        except Exception as e:  # noqa: BLE001
+            raise UsageError(f"--dataset {args.dataset}: not a saved dataset ({type(e).__name__}: {e})") from None
+        sheet = dataset_sheet(ds, per_condition=args.per_condition, thumb=args.image_size)
+        what = f"dataset {args.dataset}"
+    else:
+        sev = tuple(args.severities) if args.severities else DEFAULT_SEVERITIES
+        bad = [s for s in sev if not 0 <= s <= 10]
+        if bad:
+            raise UsageError(f"--severities: {bad[0]} is outside 0..10")
+        sheet = generator_sheet(severities=sev, per_cell=args.per_cell, image_size=args.image_size, seed=args.seed)
+        what = f"the generator (seed {args.seed}, severities {' '.join(map(str, sev))})"
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        save_png(sheet, args.out)
+    except OSError as e:
+        raise UsageError(str(e)) from None
+    print(f"wrote {args.out} ({sheet.shape[1]}x{sheet.shape[0]} px) from {what}")
+    return 0

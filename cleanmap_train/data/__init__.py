@@ -1,0 +1,44 @@
+"""Data: schema, synthetic generator, degradation operators, visibility labels, importers and
+instruction samples (SPEC sections 2, 3 and 6; the paper's own data is not public).
+
+Modules:
+  * :mod:`.schema`        ``FEATURES`` (datasets.Features) and validation
+  * :mod:`.scenes`        procedural road scenes with exact lane masks
+  * :mod:`.degrade`       one degradation operator per factor (any RGB image)
+  * :mod:`.visibility`    the ``visibility`` label measured from pixels
+  * :mod:`.conditions`    capture conditions and severity sampling
+  * :mod:`.synth`         ``generate_dataset``, ``sample_at_quality``
+  * :mod:`.photos`        degraded variants of real photos with lane masks
+  * :mod:`.importers`     real fleet annotations (JSONL / CSV)
+  * :mod:`.instructions`  rows -> (prompt, answer) training samples
+  * :mod:`.labels`        label-derived GCS/DPCS and histograms
+  * :mod:`.describe`, :mod:`.contact_sheet`, :mod:`.cards`
+
+The names below are loaded on first use, so importing one submodule stays cheap.
+"""
+
+from __future__ import annotations
+
+import importlib
+
+_EXPORTS = {
+    "FEATURES": "schema",
+    "validate_dataset": "schema",
+    "InstructionSample": "instructions",
+    "TASKS": "instructions",
+    "instruction_samples": "instructions",
+    "generate_dataset": "synth",
+    "sample_at_quality": "synth",
+    "measure_visibility": "visibility",
+    "label_confidences": "labels",
+    "CONDITIONS": "conditions",
+}
+
+
+def __getattr__(name: str):
+    if name in _EXPORTS:
+        return getattr(importlib.import_module(f"{__name__}.{_EXPORTS[name]}"), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+__all__ = sorted(_EXPORTS)

@@ -1,0 +1,217 @@
+"""Import real fleet annotations (JSONL or CSV) into the dataset schema (SPEC sections 2, 7).
+
+One row per image: ``image`` (a path, relative to the images root or absolute) and the factor
+scores as annotated (0..10 integers in the *stored* orientation: severities, ``visibility``
+higher-is-better). ``lane_condition`` may replace ``degradation``: it is the answer on the
+degradation prompt's own scale (10 = perfectly clear) and is stored as ``10 - lane_condition``.
+Optional: ``id`` (default: the image path), ``description``, ``condition``, ``link_area``,
+``local_map_id``, ``timestamp`` (ISO 8601), ``source`` and ``human_confidence`` (0..10). A
+missing or empty factor is null ("not annotated").
+
+Every problem is reported with the file, the line and what is wrong: a missing or unreadable
+image, a score outside 0..10 or not an integer, an unknown column, a duplicate id, malformed
+JSON. :func:`import_annotations` either fails on the first bad file state (strict) or returns
+the valid rows and the rejected ones with their reasons; nothing is dropped silently.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Iterator
+
+from PIL import Image
+
+from ..factors import FACTORS, FACTOR_KEYS, SCORE_MAX, SCORE_MIN
+from .schema import HUMAN_CONFIDENCE, METADATA_COLUMNS, check_score, check_timestamp, empty_row
+
+LANE_CONDITION = "lane_condition"
+#: Every column an annotation row may have.
+ANNOTATION_COLUMNS: tuple[str, ...] = ("id", "image", *FACTOR_KEYS, LANE_CONDITION, "description", "condition",
+                                       *METADATA_COLUMNS, HUMAN_CONFIDENCE)
+FORMATS = {".jsonl": "jsonl", ".json": "jsonl", ".ndjson": "jsonl", ".csv": "csv"}
+
+
+class AnnotationError(ValueError):
+    """Bad annotations; ``problems`` lists every ``file:line: problem`` found."""
+
+    def __init__(self, problems: list[str]):
+        self.problems = list(problems)
+        more = f" (and {len(problems) - 1} more)" if len(problems) > 1 else ""
+        super().__init__(f"{problems[0]}{more}")
+
+
+@dataclass(frozen=True)
+class Rejected:
+    """A row that was not imported: its line, the reason and the raw fields."""
+
+    line: int
+    reason: str
+    raw: dict
+
+    def to_json(self) -> dict:
+        return {"line": self.line, "reason": self.reason, "row": self.raw}
+
+
+@dataclass
+class ImportResult:
+    """Valid rows (schema dicts with embedded image bytes) and rejected rows."""
+
+    rows: list[dict] = field(default_factory=list)
+    rejected: list[Rejected] = field(default_factory=list)
+
+    @property
+    def n_read(self) -> int:
+        return len(self.rows) + len(self.rejected)
+
+
+def annotation_format(path: Path) -> str:
+    try:
+        return FORMATS[path.suffix.lower()]
+    except KeyError:
+        raise AnnotationError([f"{path}: unknown annotation format {path.suffix!r}; use .jsonl or .csv"]) from None
+
+
+def read_records(path: str | Path) -> Iterator[tuple[int, dict | None, str | None]]:
+    """Yield (line number, raw row or None, parse error or None) for every row of the file."""
+    path = Path(path)
+    fmt = annotation_format(path)
+    if not path.is_file():
+        raise AnnotationError([f"{path}: no such annotation file"])
+    try:
+        text = path.read_text(encoding="utf-8-sig")
+    except (OSError, UnicodeDecodeError) as e:
+        raise AnnotationError([f"{path}: cannot read the file ({e})"]) from None
+    if fmt == "jsonl":
+        for i, line in enumerate(text.splitlines(), start=1):
+            if not line.strip():
+                continue
+            try:
+                obj = json.loads(line)
+            except json.JSONDecodeError as e:
+                yield i, None, f"not valid JSON ({e.msg} at column {e.colno})"
+                continue
+            if not isinstance(obj, dict):
+                yield i, None, f"expected a JSON object, got {type(obj).__name__}"
+                continue
+            yield i, obj, None
+        return
+    reader = csv.DictReader(io.StringIO(text), restkey="__extra__")
+    if reader.fieldnames is None:
+        return
+    for raw in reader:
+        line = reader.line_num
+        if "__extra__" in raw:
+            yield line, {k: v for k, v in raw.items() if k != "__extra__"}, (
+                f"has {len(raw['__extra__'])} more field(s) than the header")
+            continue
+        row = {k.strip(): (v.strip() if isinstance(v, str) else v) for k, v in raw.items() if k is not None}
+        yield line, {k: (None if v == "" else v) for k, v in row.items()}, None
+
+
+def _number(key: str, value, csv_text: bool):
+    """CSV cells arrive as text: parse them; JSON values must already be numbers."""
+    if value is None or not csv_text or not isinstance(value, str):
+        return value
+    try:
+        return int(value)
+    except ValueError:
+        try:
+            return float(value)
+        except ValueError:
+            raise ValueError(f"{key}={value!r} is not an integer score" if key != HUMAN_CONFIDENCE
+                             else f"{HUMAN_CONFIDENCE}={value!r} is not a number") from None
+
+
+def parse_row(raw: dict, images_root: Path, *, csv_text: bool, default_source: str) -> dict:
+    """One raw annotation -> a schema row with the image bytes; ``ValueError`` with the problem."""
+    unknown = sorted(k for k in raw if k not in ANNOTATION_COLUMNS)
+    if unknown:
+        raise ValueError(f"unknown column(s) {', '.join(map(repr, unknown))} (known: {', '.join(ANNOTATION_COLUMNS)})")
+    image = raw.get("image")
+    if not isinstance(image, str) or not image.strip():
+        raise ValueError("the 'image' path is missing")
+    row = empty_row()
+    for key in FACTOR_KEYS:
+        row[key] = check_score(key, _number(key, raw.get(key), csv_text))
+    if raw.get(LANE_CONDITION) is not None:
+        if row["degradation"] is not None:
+            raise ValueError(f"give either degradation (severity) or {LANE_CONDITION} (prompt scale), not both")
+        answer = check_score(LANE_CONDITION, _number(LANE_CONDITION, raw[LANE_CONDITION], csv_text))
+        row["degradation"] = int(FACTORS["degradation"].answer_to_stored(answer))
+    for key in ("link_area", "local_map_id"):
+        v = raw.get(key)
+        if v is not None and (isinstance(v, bool) or not isinstance(v, (str, int))):
+            raise ValueError(f"{key}={v!r} must be a string or an integer")
+        row[key] = None if v is None else str(v)
+    for key in ("description", "condition", "source"):
+        v = raw.get(key)
+        if v is not None and not isinstance(v, str):
+            raise ValueError(f"{key}={v!r} must be a string")
+        row[key] = v if v is None or v.strip() else None
+    row["timestamp"] = check_timestamp(raw.get("timestamp"))
+    hc = _number(HUMAN_CONFIDENCE, raw.get(HUMAN_CONFIDENCE), csv_text)
+    if hc is not None:
+        if isinstance(hc, bool) or not isinstance(hc, (int, float)) or not (SCORE_MIN <= hc <= SCORE_MAX):
+            raise ValueError(f"{HUMAN_CONFIDENCE}={hc!r} must be a number in {SCORE_MIN}..{SCORE_MAX}")
+        row[HUMAN_CONFIDENCE] = float(hc)
+    path = Path(image)
+    full = path if path.is_absolute() else images_root / path
+    if not full.is_file():
+        raise ValueError(f"image {image!r} not found under {images_root}")
+    data = full.read_bytes()
+    try:
+        with Image.open(io.BytesIO(data)) as im:
+            im.load()
+    except Exception as e:  # noqa: BLE001 - PIL raises many types for corrupt files
+        raise ValueError(f"image {image!r} cannot be decoded ({type(e).__name__}: {e})") from None
+    rid = raw.get("id")
+    if rid is not None and (isinstance(rid, bool) or not isinstance(rid, (str, int)) or not str(rid).strip()):
+        raise ValueError(f"id={rid!r} must be a non-empty string")
+    row["id"] = str(rid).strip() if rid is not None else path.as_posix()
+    row["image"] = {"bytes": data, "path": path.as_posix()}
+    row["source"] = row["source"] or default_source
+    return row
+
+
+def import_annotations(path: str | Path, images_root: str | Path, *, skip_invalid: bool = False) -> ImportResult:
+    """Read and validate an annotation file.
+
+    Strict (default): any bad row raises :class:`AnnotationError` listing every problem as
+    ``file:line: problem``. With ``skip_invalid`` the bad rows are returned in
+    ``result.rejected`` with their reasons. An empty file is always an error.
+    """
+    path, images_root = Path(path), Path(images_root)
+    if not images_root.is_dir():
+        raise AnnotationError([f"{images_root}: images root is not a directory"])
+    result = ImportResult()
+    seen: dict[str, int] = {}
+    csv_text = annotation_format(path) == "csv"
+    for line, raw, error in read_records(path):
+        if error is None:
+            try:
+                row = parse_row(raw, images_root, csv_text=csv_text, default_source=f"fleet:{path.name}")
+                if row["id"] in seen:
+                    raise ValueError(f"duplicate id {row['id']!r} (first on line {seen[row['id']]})")
+            except ValueError as e:
+                error = str(e)
+        if error is not None:
+            result.rejected.append(Rejected(line, error, raw or {}))
+            continue
+        seen[row["id"]] = line
+        result.rows.append(row)
+    if result.n_read == 0:
+        raise AnnotationError([f"{path}: no annotation rows"])
+    if result.rejected and not skip_invalid:
+        raise AnnotationError([f"{path}:{r.line}: {r.reason}" for r in result.rejected])
+    return result
+
+
+def write_rejected(rejected: list[Rejected], path: str | Path) -> None:
+    """One JSON object per rejected row: ``{"line", "reason", "row"}``."""
+    with open(path, "w", encoding="utf-8") as f:
+        for r in rejected:
+            f.write(json.dumps(r.to_json(), default=str) + "\n")

@@ -1,0 +1,86 @@
+"""Instruction samples: dataset rows -> (prompt, answer) pairs for training (SPEC sections 3, 4, 6).
+
+Tasks, in prompt order (:data:`TASKS`): the scene description (prompt 1), the 11 factor prompts
+2..12 (:data:`cleanmap_train.factors.PROMPT_ORDER`) and the lane-clarity prompt of C_L. The
+answer is what the model should say:
+
+* a factor: the integer score as text on the *prompt's* scale: ``"7"``, ``"10"``; the stored
+  degradation severity is converted back with ``Factor.stored_to_answer`` (``10 - severity``);
+* ``description``: the row's description text;
+* ``lane_clarity``: ``"clear"`` if visibility >= :data:`LANE_CLARITY_THRESHOLD`, else ``"unclear"``.
+
+A null label (or an empty description) gives no sample for that task.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Mapping, Sequence
+
+from ..factors import (
+    FACTORS,
+    LANE_CLARITY_NEGATIVE,
+    LANE_CLARITY_POSITIVE,
+    LANE_CLARITY_PROMPT,
+    PROMPT_ORDER,
+    SCENE_DESCRIPTION_PROMPT,
+    VISIBILITY_KEY,
+)
+from .schema import check_score
+
+DESCRIPTION_TASK = "description"
+LANE_CLARITY_TASK = "lane_clarity"
+#: All 13 tasks in prompt order: description, the 11 factor prompts, lane clarity.
+TASKS: tuple[str, ...] = (DESCRIPTION_TASK, *PROMPT_ORDER, LANE_CLARITY_TASK)
+#: Visibility (0..10) at or above which the lane-clarity answer is "clear".
+LANE_CLARITY_THRESHOLD = 5
+
+
+@dataclass(frozen=True)
+class InstructionSample:
+    """One training target: the task name, its prompt and the answer text."""
+
+    task: str
+    prompt: str
+    answer: str
+
+
+def task_prompt(task: str) -> str:
+    """The prompt of ``task`` (from :mod:`cleanmap_train.factors`)."""
+    if task == DESCRIPTION_TASK:
+        return SCENE_DESCRIPTION_PROMPT
+    if task == LANE_CLARITY_TASK:
+        return LANE_CLARITY_PROMPT
+    if task in FACTORS:
+        return FACTORS[task].prompt
+    raise ValueError(f"unknown task {task!r}; known tasks: {', '.join(TASKS)}")
+
+
+def instruction_samples(row: Mapping, tasks: Sequence[str] | None = None) -> list[InstructionSample]:
+    """The samples of one dataset row for ``tasks`` (default :data:`TASKS`), in the given order.
+
+    Raises ``ValueError`` naming the row id and column for an unknown task or a label that is
+    not an integer in 0..10.
+    """
+    rid = row.get("id", "?")
+    out = []
+    for task in TASKS if tasks is None else tasks:
+        prompt = task_prompt(task)
+        if task == DESCRIPTION_TASK:
+            text = row.get("description")
+            if isinstance(text, str) and text.strip():
+                out.append(InstructionSample(task, prompt, text.strip()))
+            continue
+        key = VISIBILITY_KEY if task == LANE_CLARITY_TASK else task
+        try:
+            value = check_score(key, row.get(key))
+        except ValueError as e:
+            raise ValueError(f"row {rid!r}: {e}") from None
+        if value is None:
+            continue
+        if task == LANE_CLARITY_TASK:
+            answer = LANE_CLARITY_POSITIVE if value >= LANE_CLARITY_THRESHOLD else LANE_CLARITY_NEGATIVE
+        else:
+            answer = str(int(FACTORS[task].stored_to_answer(value)))
+        out.append(InstructionSample(task, prompt, answer))
+    return out

@@ -1,0 +1,59 @@
+"""The ``distill:`` section of a distillation recipe (issue 9; SPEC sections 4-5 give the targets).
+
+A recipe with top-level ``kind: distill`` trains a student through the same ``cleanmap train``
+entry point and accelerate loop as the MLLM; this section says which teacher it learns from and
+how the loss mixes the teacher's distributions with the labels::
+
+    loss = kd_ratio * T^2 * KL(teacher_T || student_T) + (1 - kd_ratio) * CE(labels)
+
+Kept free of heavy imports: :mod:`cleanmap_train.train.recipe` imports it to type the recipe.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from ..factors import FACTOR_SETS, resolve_factor_set
+
+
+@dataclass
+class DistillSection:
+    """Teacher, cache and loss settings of a distillation run.
+
+    Attributes:
+        teacher: an exported scorer directory (``cleanmap export`` output, or any directory
+            ``Scorer.from_pretrained`` opens). Frozen and run in inference mode, once per image.
+        kd_ratio: weight of the distillation term; ``1 - kd_ratio`` weighs the cross-entropy on
+            the labels (rows without a label for a factor contribute no CE for it).
+        temperature: T of the softened distributions; the KL term is multiplied by T^2 so its
+            gradients keep their scale when T changes (Hinton et al. 2015).
+        cache_dir: where the teacher's distributions are cached (default ``OUTPUT_DIR/teacher_cache``);
+            entries are keyed by teacher fingerprint, dataset fingerprint and image id, so a
+            shared directory serves several runs.
+        factors_set: the factors the student learns (default: the teacher's scoring config).
+        teacher_batch_size: images per teacher forward while the cache is filled (default: the
+            teacher's scoring config).
+        teacher_dtype: dtype the teacher is run in while caching (``auto``: its own).
+    """
+
+    teacher: str
+    kd_ratio: float = 0.9
+    temperature: float = 2.0
+    cache_dir: str | None = None
+    factors_set: str | list[str] | None = None
+    teacher_batch_size: int | None = None
+    teacher_dtype: str = "auto"
+
+    def __post_init__(self):
+        if not 0.0 <= self.kd_ratio <= 1.0:
+            raise ValueError(f"distill.kd_ratio must be in [0, 1], got {self.kd_ratio}")
+        if not self.temperature > 0.0:
+            raise ValueError(f"distill.temperature must be > 0, got {self.temperature}")
+        if self.teacher_batch_size is not None and self.teacher_batch_size < 1:
+            raise ValueError(f"distill.teacher_batch_size must be >= 1 or null, got {self.teacher_batch_size}")
+        if self.factors_set is not None:
+            if isinstance(self.factors_set, str) and self.factors_set not in FACTOR_SETS:
+                raise ValueError(f"distill.factors_set {self.factors_set!r}: not one of {', '.join(FACTOR_SETS)}")
+            resolve_factor_set(self.factors_set if isinstance(self.factors_set, str) else tuple(self.factors_set))
+        if self.teacher_dtype not in ("auto", "float32", "bfloat16", "float16"):
+            raise ValueError(f"distill.teacher_dtype must be auto, float32, bfloat16 or float16, got {self.teacher_dtype!r}")

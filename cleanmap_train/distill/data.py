@@ -1,0 +1,112 @@
+"""Distillation examples: image + cached teacher targets + the labels the dataset has (issue 9).
+
+One example per dataset row (not per task: the student predicts every factor in one pass).
+Labels come from :func:`cleanmap_train.data.instructions.instruction_samples`, the same
+definition the teacher was trained with, converted to the stored orientation of the student's
+heads: a factor label is ``answer_to_stored(answer)`` (degradation as a severity), the C_L label
+is 1 for "clear" and 0 for "unclear". Tasks the recipe does not list, and null labels, become
+:data:`~cleanmap_train.distill.losses.NO_LABEL`.
+"""
+
+from __future__ import annotations
+
+import io
+from typing import TYPE_CHECKING
+
+import datasets
+import numpy as np
+import torch
+from PIL import Image
+
+from ..data.instructions import LANE_CLARITY_TASK, instruction_samples
+from ..factors import FACTORS, LANE_CLARITY_POSITIVE
+from .losses import NO_LABEL
+
+if TYPE_CHECKING:  # teacher.py imports read_image from here
+    from .teacher import TeacherTargets
+
+
+def read_image(value, where: str) -> Image.Image:
+    """An undecoded ``datasets.Image`` value (bytes or path) or a PIL image -> RGB; errors name ``where``."""
+    try:
+        if isinstance(value, dict) and value.get("bytes") is not None:
+            with Image.open(io.BytesIO(value["bytes"])) as im:
+                im.load()  # decode now: a truncated file fails here, not inside the model call
+                return im.convert("RGB")
+        if isinstance(value, dict) and value.get("path"):
+            with Image.open(value["path"]) as im:
+                im.load()
+                return im.convert("RGB")
+        if isinstance(value, Image.Image):
+            return value.convert("RGB")
+        raise TypeError(f"no image data (got {type(value).__name__})")
+    except Exception as e:  # corrupt bytes, missing file, wrong type
+        raise ValueError(f"{where}: cannot read image: {e}") from None
+
+
+def label_arrays(dataset: datasets.Dataset, factor_keys: tuple[str, ...], tasks: tuple[str, ...],
+                 source: str) -> tuple[np.ndarray, np.ndarray]:
+    """(N, F) stored-orientation factor labels and (N,) C_L labels; NO_LABEL where absent.
+
+    Only ``tasks`` (factor keys and ``lane_clarity``) give labels; errors name the row.
+    """
+    wanted = tuple(t for t in tasks if t in factor_keys or t == LANE_CLARITY_TASK)
+    meta = dataset.remove_columns([c for c in ("image",) if c in dataset.column_names])
+    labels = np.full((len(dataset), len(factor_keys)), NO_LABEL, np.int64)
+    clarity = np.full(len(dataset), NO_LABEL, np.int64)
+    index = {k: i for i, k in enumerate(factor_keys)}
+    for r, row in enumerate(meta):
+        try:
+            samples = instruction_samples(row, wanted)
+        except (KeyError, TypeError, ValueError) as e:
+            raise ValueError(f"{source} row {r} (id {row.get('id')!r}): malformed row: {e}") from None
+        for s in samples:
+            if s.task == LANE_CLARITY_TASK:
+                clarity[r] = int(s.answer == LANE_CLARITY_POSITIVE)
+            else:
+                labels[r, index[s.task]] = int(FACTORS[s.task].answer_to_stored(int(s.answer)))
+    return labels, clarity
+
+
+class DistillDataset(torch.utils.data.Dataset):
+    """Map-style dataset: row -> dict(pixel_values, teacher_probs, teacher_c_l, labels, clarity_labels).
+
+    Args:
+        dataset: the split (``id``, ``image`` and label columns).
+        targets: the teacher's cached outputs for exactly these rows (checked by id).
+        image_transform: the student's transform (PIL -> (3, S, S)).
+        tasks: recipe tasks whose labels enter the cross-entropy.
+        source: how errors name the split.
+    """
+
+    def __init__(self, dataset: datasets.Dataset, targets: TeacherTargets, image_transform,
+                 tasks: tuple[str, ...], source: str):
+        ids = tuple(str(v) for v in dataset.select_columns(["id"])["id"])
+        if ids != targets.ids:
+            raise ValueError(f"{source}: teacher targets are for other rows ({len(targets.ids)} ids vs {len(ids)})")
+        self.source = source
+        self.ids = ids
+        self.targets = targets
+        self.image_transform = image_transform
+        images = dataset.select_columns(["image"])
+        if isinstance(images.features["image"], datasets.Image):  # decode here, so bad rows get named
+            images = images.cast_column("image", datasets.Image(decode=False))
+        self.images = images
+        self.labels, self.clarity = label_arrays(dataset, targets.factor_keys, tasks, source)
+        self.teacher_probs = torch.as_tensor(targets.distributions, dtype=torch.float32)
+        self.teacher_c_l = torch.as_tensor(targets.c_l, dtype=torch.float32)
+
+    def __len__(self) -> int:
+        return len(self.ids)
+
+    def image(self, k: int) -> Image.Image:
+        return read_image(self.images[k]["image"], f"{self.source} row {k} (id {self.ids[k]!r})")
+
+    def __getitem__(self, k: int) -> dict[str, torch.Tensor]:
+        return {
+            "pixel_values": self.image_transform(self.image(k)),
+            "teacher_probs": self.teacher_probs[k],
+            "teacher_c_l": self.teacher_c_l[k],
+            "labels": torch.as_tensor(self.labels[k]),
+            "clarity_labels": torch.as_tensor(self.clarity[k]),
+        }

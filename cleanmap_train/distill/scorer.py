@@ -1,0 +1,109 @@
+"""The student's scorer, registered for ``model_type: cleanmap_student`` (issue 9; SPEC sections 4-5).
+
+It has the :class:`cleanmap_train.scoring.Scorer` surface that the score runner, export and the
+benchmark use (``config``, ``score_images``, ``score_pixel_values``, ``distributions``,
+``pixel_values``), and builds its rows with the same :func:`cleanmap_train.scoring.rows.score_rows`
+as the MLLM: VACW, ceil, S_L, GCS and DPCS are computed by one function for both, so a student
+row means exactly what a teacher row means. Importing this module registers the loader;
+``cleanmap_train.scoring.loaders`` imports it on demand when it meets a student directory.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from .. import confidence as conf
+from ..scoring.loaders import register_scorer
+from ..scoring.rows import score_rows, stored_distribution
+from ..scoring.scorer import resolve_device
+from ..scoring.settings import ScoringConfig
+from .student import STUDENT_MODEL_TYPE, CleanMapStudent
+
+_DTYPES = {"float32": torch.float32, "bfloat16": torch.bfloat16, "float16": torch.float16}
+
+
+def answer_probs_from_stored(stored: np.ndarray, head_keys: tuple[str, ...], keys: tuple[str, ...]
+                             ) -> dict[str, np.ndarray]:
+    """(B, F, 11) stored-orientation probabilities in ``head_keys`` order -> ``{key: (B, 11)}`` on
+    each prompt's answer scale for ``keys`` (what :func:`score_rows` takes; the flip is its own inverse)."""
+    index = {k: i for i, k in enumerate(head_keys)}
+    return {k: stored_distribution(k, stored[:, index[k]]) for k in keys}
+
+
+def rows_from_stored(stored: np.ndarray, c_l: np.ndarray, head_keys: tuple[str, ...],
+                     config: ScoringConfig) -> list[dict]:
+    """Rows (:func:`score_rows`) from stored-orientation distributions (B, F, 11) and C_L (B,)."""
+    return score_rows(answer_probs_from_stored(np.asarray(stored, np.float64), head_keys, config.factor_keys),
+                      np.asarray(c_l, np.float64), config)
+
+
+class StudentScorer:
+    """Scores road images with a :class:`CleanMapStudent`.
+
+    Args:
+        student: the student (put in eval mode and moved to ``device``).
+        config: the :class:`ScoringConfig` (default: the paper's settings); its factors must all
+            have a head in the student.
+        device: overrides ``config.device``.
+    """
+
+    def __init__(self, student: CleanMapStudent, config: ScoringConfig | None = None,
+                 device: str | torch.device | None = None):
+        self.config = config or ScoringConfig()
+        missing = [k for k in self.config.factor_keys if k not in student.factor_keys]
+        if missing:
+            raise ValueError(f"the scoring config asks for factor(s) {missing} but the student has heads only for "
+                             f"{list(student.factor_keys)}; score with a factors_set the student covers")
+        self.device = torch.device(device) if device is not None else resolve_device(self.config.device)
+        student = student.to(self.device)
+        if self.config.dtype != "auto":
+            student = student.to(_DTYPES[self.config.dtype])
+        self.model = student.eval()
+
+    @classmethod
+    def from_pretrained(cls, directory: str | Path, config: ScoringConfig | None = None, device=None):
+        """Open a student directory; ``config`` defaults to its ``scoring_config.json``."""
+        return cls(CleanMapStudent.from_pretrained(directory), config or ScoringConfig.for_directory(directory),
+                   device=device)
+
+    @torch.inference_mode()
+    def stored_distributions(self, pixel_values: torch.Tensor) -> tuple[np.ndarray, np.ndarray]:
+        """(B, 3, S, S) -> (P(stored value = i) (B, F_student, 11), C_L (B,)) as float64 numpy."""
+        out = self.model(pixel_values.to(self.device))
+        probs = torch.softmax(out.score_logits.double(), dim=-1)
+        return probs.cpu().numpy(), conf.lane_clarity(out.clear_logit.double()).cpu().numpy()
+
+    def distributions(self, pixel_values: torch.Tensor) -> tuple[dict[str, np.ndarray], np.ndarray]:
+        """``({factor key: (B, 11) P(answer = i) on the prompt's scale}, (B,) C_L)``, as the MLLM
+        ``Scorer.distributions`` returns them (so the degradation head is flipped back)."""
+        probs, c_l = self.stored_distributions(pixel_values)
+        return answer_probs_from_stored(probs, self.model.factor_keys, self.config.factor_keys), c_l
+
+    def score_pixel_values(self, pixel_values: torch.Tensor) -> list[dict]:
+        """Rows (without ``id``) for a (B, 3, S, S) batch, in batches of ``config.batch_size``."""
+        rows = []
+        for start in range(0, pixel_values.shape[0], self.config.batch_size):
+            probs, c_l = self.distributions(pixel_values[start:start + self.config.batch_size])
+            rows.extend(score_rows(probs, c_l, self.config))
+        return rows
+
+    def score_images(self, images: list) -> list[dict]:
+        """Rows (without ``id``) for PIL images of any size and mode."""
+        rows = []
+        for start in range(0, len(images), self.config.batch_size):
+            rows.extend(self.score_pixel_values(self.pixel_values(images[start:start + self.config.batch_size])))
+        return rows
+
+    def pixel_values(self, images: list) -> torch.Tensor:
+        """PIL images -> (B, 3, S, S) on the scorer's device (the student's own transform)."""
+        return torch.stack([self.model.image_transform(im) for im in images]).to(self.device)
+
+
+def _load_student_scorer(directory: Path, config: ScoringConfig, device):
+    return StudentScorer(CleanMapStudent.from_pretrained(directory), config, device=device)
+
+
+register_scorer(STUDENT_MODEL_TYPE, _load_student_scorer)

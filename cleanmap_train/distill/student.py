@@ -1,0 +1,275 @@
+"""The vision-only student: a small timm tower with one 11-way head per factor and a C_L head (issue 9).
+
+Why vision-only: the teacher reads P(S_f = i) from an LLM's logits after each of the 11 prompts
+(SPEC section 4), so every image costs a tower pass, a prefix pass and a packed pass over all
+prompts, and needs a tokenizer. What a deployed scorer must output is only those 11-way
+distributions and C_L; a student that predicts them directly from pooled image features needs no
+tokenizer or LLM, is many times smaller and faster, and its rows go through the same confidence
+math (:func:`cleanmap_train.scoring.rows.score_rows`), so GCS/DPCS keep the paper's definition.
+That is what on-vehicle and fleet-scale scoring need.
+
+Shapes: ``pixel_values`` (B, 3, S, S) -> pooled features (B, C) -> ``score_logits`` (B, F, 11)
+in the *stored* orientation of each factor (index i = logit of value i; degradation as a
+severity, as the dataset columns and the scorer rows store it) and ``clear_logit`` (B,), the
+student's logit of "clear", C_L = sigmoid(clear_logit).
+
+Architectures are data (JSON files in ``distill/configs`` chosen by name, or a path), built with
+:func:`cleanmap_train.config.from_dict`; a saved directory (``config.json`` with
+``"model_type": "cleanmap_student"`` + ``model.safetensors`` + ``scoring_config.json``) rebuilds
+itself with :meth:`CleanMapStudent.from_pretrained`.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import torch
+from safetensors.torch import load_file, save_file
+from torch import nn
+
+from ..config import ConfigError, apply_overrides, from_dict
+from ..factors import FACTOR_KEYS, NUM_ANSWERS, VISIBILITY_KEY, resolve_factor_set
+from ..model.configs import VisionConfig
+from ..model.vision import ImageTransform, create_tower
+
+STUDENT_MODEL_TYPE = "cleanmap_student"
+CONFIG_NAME = "config.json"
+WEIGHTS_NAME = "model.safetensors"
+CONFIG_DIR = Path(__file__).with_name("configs")
+
+
+@dataclass
+class HeadConfig:
+    """The heads on the pooled tower features.
+
+    Attributes:
+        hidden: width of one shared hidden layer (GELU) before the heads; 0 = linear heads.
+        dropout: dropout on the pooled features while training.
+    """
+
+    hidden: int = 0
+    dropout: float = 0.0
+
+    def __post_init__(self):
+        if self.hidden < 0:
+            raise ValueError(f"head.hidden must be >= 0, got {self.hidden}")
+        if not 0.0 <= self.dropout < 1.0:
+            raise ValueError(f"head.dropout must be in [0, 1), got {self.dropout}")
+
+
+@dataclass
+class StudentConfig:
+    """One student architecture.
+
+    Attributes:
+        name: architecture name.
+        vision: the timm tower, its input size and crop mode (the MLLM's :class:`VisionConfig`;
+            ``merge_tokens`` is unused: the student pools). ``frozen: false`` trains the tower.
+        factors: the factors with an 11-way head (a set name or keys; must include
+            ``visibility``). A distillation run sets it to the factors the teacher scores.
+        head: the heads.
+        description: what this architecture is for.
+    """
+
+    name: str
+    vision: VisionConfig
+    factors: str | tuple[str, ...] = "all"
+    head: HeadConfig = field(default_factory=HeadConfig)
+    description: str = ""
+    model_type: Literal["cleanmap_student"] = STUDENT_MODEL_TYPE
+
+    def __post_init__(self):
+        keys = resolve_factor_set(self.factors)
+        if VISIBILITY_KEY not in keys:
+            raise ValueError(f"factors {self.factors!r} must include {VISIBILITY_KEY!r} (S_L)")
+
+    @property
+    def factor_keys(self) -> tuple[str, ...]:
+        """Head order: the factor keys in the registry's order (SPEC section 2)."""
+        keys = set(resolve_factor_set(self.factors))
+        return tuple(k for k in FACTOR_KEYS if k in keys)
+
+    def to_dict(self) -> dict:
+        from ..config import to_dict
+
+        return to_dict(self)
+
+
+def available_students() -> list[str]:
+    """Names of the student architecture files shipped in ``cleanmap_train/distill/configs``."""
+    return sorted(p.stem for p in CONFIG_DIR.iterdir() if p.suffix == ".json")
+
+
+def _override_items(overrides: dict[str, Any], prefix: str = "") -> list[str]:
+    """Nested and/or dotted mapping -> ``["a.b=<json>"]`` for :func:`apply_overrides`."""
+    items = []
+    for key, value in overrides.items():
+        if isinstance(value, dict) and value:
+            items += _override_items(value, f"{prefix}{key}.")
+        else:
+            items.append(f"{prefix}{key}={json.dumps(value)}")
+    return items
+
+
+def load_student_architecture(name_or_path: str | Path,
+                              overrides: dict[str, Any] | list[str] | None = None) -> StudentConfig:
+    """A student architecture by name (``distill/configs``) or path, strictly, with overrides.
+
+    ``overrides``: nested or dotted mapping (``{"vision.image_size": 64}``) or ``["k=v"]``.
+    """
+    p = Path(name_or_path)
+    path = p if p.is_file() else CONFIG_DIR / f"{name_or_path}.json"
+    if not path.is_file():
+        raise ConfigError(f"student architecture {str(name_or_path)!r}: neither a file nor a known name "
+                          f"(known: {', '.join(available_students())})")
+    try:
+        data = json.loads(path.read_text())
+    except json.JSONDecodeError as e:
+        raise ConfigError(f"{path}: not valid JSON: {e}") from None
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}: expected a mapping at the top level, got {type(data).__name__}")
+    if overrides:
+        data = apply_overrides(data, overrides if isinstance(overrides, list) else _override_items(overrides))
+    return from_dict(StudentConfig, data, source=str(path))
+
+
+@dataclass
+class StudentOutput:
+    """``score_logits`` (B, F, 11), stored orientation; ``clear_logit`` (B,); ``loss`` when targets were given."""
+
+    score_logits: torch.Tensor
+    clear_logit: torch.Tensor
+    loss: torch.Tensor | None = None
+
+
+class CleanMapStudent(nn.Module):
+    """Vision-only scorer: timm tower -> pooled features -> per-factor 11-way logits + "clear" logit.
+
+    Attributes:
+        config: the :class:`StudentConfig`; ``factor_keys``: head order.
+        vision_tower: the timm model (``num_classes=0``: its forward returns pooled features).
+        image_transform: PIL image (any size/mode) -> (3, S, S), the tower's timm data config.
+    """
+
+    def __init__(self, config: StudentConfig, vision_tower: nn.Module, init: str = "random"):
+        super().__init__()
+        self.config = config
+        self.init = init
+        self.factor_keys = config.factor_keys
+        self.vision_tower = vision_tower
+        width = self._feature_width(vision_tower, config.vision.image_size)
+        hidden = config.head.hidden
+        self.dropout = nn.Dropout(config.head.dropout)
+        self.hidden = (nn.Sequential(nn.Linear(width, hidden), nn.GELU()) if hidden else nn.Identity())
+        head_in = hidden or width
+        self.score_head = nn.Linear(head_in, len(self.factor_keys) * NUM_ANSWERS)
+        self.lane_clarity_head = nn.Linear(head_in, 1)
+        self.image_transform = ImageTransform(vision_tower, config.vision)
+        self.vision_tower.requires_grad_(not config.vision.frozen)
+
+    @staticmethod
+    def _feature_width(tower: nn.Module, size: int) -> int:
+        p = next(tower.parameters())
+        was_training = tower.training
+        tower.eval()
+        with torch.no_grad():
+            feats = tower(torch.zeros(1, 3, size, size, dtype=p.dtype, device=p.device))
+        tower.train(was_training)
+        if feats.ndim != 2:
+            raise ValueError(f"student tower {type(tower).__name__} returned features of shape "
+                             f"{tuple(feats.shape)}; expected pooled (B, C) (timm num_classes=0)")
+        return feats.shape[1]
+
+    @classmethod
+    def from_config(cls, config: StudentConfig, init: str = "random") -> CleanMapStudent:
+        """``init="random"``: random tower; ``"pretrained"``: strict load of ``vision.pretrained_path``."""
+        if init not in ("random", "pretrained"):
+            raise ValueError(f"init must be 'random' or 'pretrained', got {init!r}")
+        return cls(config, create_tower(config.vision, pretrained=init == "pretrained"), init)
+
+    @property
+    def device(self) -> torch.device:
+        return self.score_head.weight.device
+
+    def train(self, mode: bool = True):
+        super().train(mode)
+        if self.config.vision.frozen:
+            self.vision_tower.eval()  # a frozen tower keeps its batch-norm statistics
+        return self
+
+    def forward(self, pixel_values: torch.Tensor) -> StudentOutput:
+        """(B, 3, S, S) -> :class:`StudentOutput` (``score_logits`` (B, F, 11), ``clear_logit`` (B,))."""
+        p = next(self.vision_tower.parameters())
+        feats = self.vision_tower(pixel_values.to(device=p.device, dtype=p.dtype))  # (B, C)
+        h = self.hidden(self.dropout(feats.to(self.score_head.weight.dtype)))
+        logits = self.score_head(h).view(-1, len(self.factor_keys), NUM_ANSWERS)  # (B, F, 11)
+        return StudentOutput(logits, self.lane_clarity_head(h).squeeze(-1))
+
+    def pixel_values(self, images: list) -> torch.Tensor:
+        """PIL images -> (B, 3, S, S) on the model's device."""
+        return torch.stack([self.image_transform(im) for im in images]).to(self.device)
+
+    # ------------------------------------------------------------------ save / load
+    def save_pretrained(self, directory: str | Path, *, scoring_config=None,
+                        provenance: dict | None = None) -> Path:
+        """Write ``config.json``, ``model.safetensors`` and (if given) ``scoring_config.json``.
+
+        ``provenance`` (teacher directory and fingerprint, loss settings) is stored in
+        ``config.json`` under ``"distillation"``; it is informative, not needed to load.
+        """
+        d = Path(directory)
+        d.mkdir(parents=True, exist_ok=True)
+        state = {k: v.detach().contiguous().cpu() for k, v in self.state_dict().items()}
+        save_file(state, str(d / WEIGHTS_NAME), metadata={"format": "pt"})
+        data = self.config.to_dict()
+        data["weights"] = {"model": WEIGHTS_NAME, "init": self.init}
+        if provenance:
+            data["distillation"] = provenance
+        (d / CONFIG_NAME).write_text(json.dumps(data, indent=2) + "\n")
+        if scoring_config is not None:
+            scoring_config.save(d)
+        return d
+
+    @classmethod
+    def from_pretrained(cls, directory: str | Path, trainable: bool = False) -> CleanMapStudent:
+        """Open a :meth:`save_pretrained` directory (strict: missing or unexpected keys raise)."""
+        d = Path(directory)
+        path = d / CONFIG_NAME
+        if not path.is_file():
+            raise FileNotFoundError(f"{d}: not a student model directory (no {CONFIG_NAME})")
+        try:
+            data = json.loads(path.read_text())
+        except json.JSONDecodeError as e:
+            raise ValueError(f"{path}: not valid JSON: {e}") from None
+        if not isinstance(data, dict) or data.get("model_type") != STUDENT_MODEL_TYPE:
+            raise ValueError(f"{path}: model_type is {data.get('model_type') if isinstance(data, dict) else None!r}, "
+                             f"expected {STUDENT_MODEL_TYPE!r}")
+        weights = data.pop("weights", None)
+        data.pop("distillation", None)
+        if not isinstance(weights, dict) or not weights.get("model"):
+            raise ValueError(f"{path}: no 'weights' section; was it written by CleanMapStudent.save_pretrained?")
+        cfg = from_dict(StudentConfig, data, source=str(path))
+        model = cls(cfg, create_tower(cfg.vision, pretrained=False), weights.get("init", "random"))
+        wpath = d / weights["model"]
+        if not wpath.is_file():
+            raise FileNotFoundError(f"{wpath}: student weights are missing")
+        try:
+            state = load_file(str(wpath))
+        except Exception as e:  # corrupt or truncated file
+            raise ValueError(f"{wpath}: cannot read safetensors: {e}") from None
+        try:
+            model.load_state_dict(state, strict=True)
+        except RuntimeError as e:
+            raise ValueError(f"{wpath}: weights do not match the student architecture: {e}") from None
+        model.requires_grad_(trainable)
+        if trainable:
+            model.vision_tower.requires_grad_(not cfg.vision.frozen)
+        return model.train(trainable)
+
+
+def count_parameters(module: nn.Module) -> int:
+    """All parameters of ``module`` (trainable or not)."""
+    return sum(p.numel() for p in module.parameters())

@@ -1,0 +1,202 @@
+"""What a ``kind: distill`` recipe plugs into the accelerate training loop (issue 9).
+
+``cleanmap train --config recipes/distill_student.yaml`` runs :func:`cleanmap_train.train.train`
+as for the MLLM; for ``kind: distill`` the loop asks :func:`build_distill_parts` for its model,
+datasets and held-out evaluation instead of building the MLLM. Everything else (seeding, AdamW
+and the schedule, gradient accumulation, mixed precision, logging, checkpoints, resume, the
+final ``save_pretrained``) is the loop's own.
+
+* The model is :class:`DistillationModel`: the student plus the loss settings; ``forward(**batch)``
+  returns an output with ``.loss`` (see :mod:`.losses`), ``save_pretrained`` writes a deployable
+  student directory with the teacher's ``scoring_config.json``.
+* The teacher's distributions come from :class:`.teacher.TeacherCache`, filled once per image on
+  the main process (the others wait and read it); ``OUTPUT_DIR/teacher_cache.json`` records how
+  many rows were reused and computed, so a resume shows ``computed: 0``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from scipy import stats
+from torch import nn
+
+from .. import confidence as conf
+from ..scoring.settings import ScoringConfig
+from .data import DistillDataset
+from .losses import NO_LABEL, clarity_kd_kl, distillation_loss, kd_kl
+from .scorer import rows_from_stored
+from .student import CleanMapStudent, StudentOutput, load_student_architecture
+from .teacher import TeacherCache
+
+CACHE_INFO_NAME = "teacher_cache.json"
+
+
+class DistillationModel(nn.Module):
+    """The student with its loss settings, shaped for the training loop.
+
+    Args:
+        student: the :class:`CleanMapStudent` being trained.
+        kd_ratio, temperature: the loss settings (:func:`.losses.distillation_loss`).
+        scoring_config: the teacher's scoring config, shipped with the student.
+        provenance: teacher directory / fingerprint and loss settings, stored in ``config.json``.
+    """
+
+    def __init__(self, student: CleanMapStudent, kd_ratio: float, temperature: float,
+                 scoring_config: ScoringConfig, provenance: dict):
+        super().__init__()
+        self.student = student
+        self.kd_ratio = kd_ratio
+        self.temperature = temperature
+        self.scoring_config = scoring_config
+        self.provenance = provenance
+
+    def forward(self, pixel_values: torch.Tensor, teacher_probs: torch.Tensor, teacher_c_l: torch.Tensor,
+                labels: torch.Tensor | None = None, clarity_labels: torch.Tensor | None = None) -> StudentOutput:
+        out = self.student(pixel_values)
+        logits, clear = out.score_logits.float(), out.clear_logit.float()  # the loss in float32 under autocast
+        loss = distillation_loss(logits, clear, teacher_probs.float(), teacher_c_l.float(), kd_ratio=self.kd_ratio,
+                                 temperature=self.temperature, labels=labels, clarity_labels=clarity_labels)
+        return StudentOutput(logits, clear, loss.loss)
+
+    def save_pretrained(self, directory: str | Path) -> Path:
+        """A deployable student directory (``cleanmap score --model DIR`` opens it as it is)."""
+        return self.student.save_pretrained(directory, scoring_config=self.scoring_config, provenance=self.provenance)
+
+
+@dataclass
+class DistillParts:
+    """The model, the two datasets and the held-out evaluation the loop runs."""
+
+    model: DistillationModel
+    train_set: DistillDataset
+    eval_set: DistillDataset
+    evaluate: Callable[..., dict]
+    cache_info: dict
+    collate_fn: Callable | None = None  # torch's default collate stacks the example tensors
+
+
+def teacher_scoring_config(recipe) -> ScoringConfig:
+    """The teacher's ``scoring_config.json`` with the recipe's ``distill.factors_set`` (if set)."""
+    d = recipe.distill
+    fs = d.factors_set if d.factors_set is None or isinstance(d.factors_set, str) else tuple(d.factors_set)
+    return ScoringConfig.for_directory(d.teacher, factors_set=fs)
+
+
+def build_distill_parts(recipe, accelerator) -> DistillParts:
+    """Student, teacher targets (cached) and datasets of a ``kind: distill`` recipe.
+
+    Call after the seed is set (the student's init is random). ``recipe.model.architecture`` is a
+    student architecture (``distill/configs``); its heads are set to the factors the teacher scores.
+    """
+    from ..train.recipe import expand_tasks
+    from ..train.samples import load_splits
+
+    d, data, run = recipe.distill, recipe.data, recipe.run
+    if data.path is None:
+        raise ValueError("data.path is not set: give --data DIR (a datasets save_to_disk directory)")
+    teacher = Path(d.teacher)
+    if not (teacher / "config.json").is_file():
+        raise FileNotFoundError(f"distill.teacher {teacher}: not an exported model directory (no config.json)")
+    scoring = teacher_scoring_config(recipe)
+    cfg = load_student_architecture(recipe.model.architecture, recipe.model.overrides)
+    cfg = dataclasses.replace(cfg, factors=scoring.factor_keys)
+    student = CleanMapStudent.from_config(cfg, init=recipe.model.init)
+    if recipe.model.gradient_checkpointing and hasattr(student.vision_tower, "set_grad_checkpointing"):
+        student.vision_tower.set_grad_checkpointing(True)
+
+    train_ds, eval_ds = load_splits(data.path, data.train_split, data.eval_split, data.eval_fraction, data.split_seed)
+    if data.max_train_rows is not None:
+        train_ds = train_ds.select(range(min(data.max_train_rows, len(train_ds))))
+    if data.eval_max_rows is not None:
+        eval_ds = eval_ds.select(range(min(data.eval_max_rows, len(eval_ds))))
+    for name, ds in (("train", train_ds), ("held-out", eval_ds)):
+        if len(ds) == 0:
+            raise ValueError(f"{data.path} ({name}): the split is empty")
+
+    cache_dir = Path(d.cache_dir) if d.cache_dir else Path(run.output_dir) / "teacher_cache"
+    teacher_cfg = dataclasses.replace(scoring, dtype=d.teacher_dtype)
+    cache = TeacherCache(teacher, cache_dir, scoring_config=teacher_cfg, device=accelerator.device,
+                         batch_size=d.teacher_batch_size)
+    src = str(data.path)
+    with accelerator.main_process_first():  # the main process fills the cache, the others read it
+        train_targets, train_stats = cache.targets(train_ds, source=f"{src} (train)",
+                                                   progress=accelerator.is_main_process)
+        eval_targets, eval_stats = cache.targets(eval_ds, source=f"{src} (held-out)",
+                                                 progress=accelerator.is_main_process)
+    cache.release()
+    info = {"teacher": str(teacher), "fingerprint": cache.fingerprint, "cache": str(cache.root),
+            "train": train_stats.to_dict(), "eval": eval_stats.to_dict()}
+    if accelerator.is_main_process:
+        Path(run.output_dir).mkdir(parents=True, exist_ok=True)
+        (Path(run.output_dir) / CACHE_INFO_NAME).write_text(json.dumps(info, indent=2) + "\n")
+
+    tasks = expand_tasks(data.tasks)
+    train_set = DistillDataset(train_ds, train_targets, student.image_transform, tasks, f"{src} (train)")
+    eval_set = DistillDataset(eval_ds, eval_targets, student.image_transform, tasks, f"{src} (held-out)")
+    provenance = {"teacher": str(teacher), "teacher_fingerprint": cache.fingerprint, "kd_ratio": d.kd_ratio,
+                  "temperature": d.temperature, "data": src}
+    model = DistillationModel(student, d.kd_ratio, d.temperature, scoring, provenance)
+
+    def evaluate(model, dataset, batch_size, accelerator) -> dict:
+        return evaluate_distillation(model, dataset, batch_size, accelerator, scoring)
+
+    return DistillParts(model, train_set, eval_set, evaluate, info)
+
+
+@torch.no_grad()
+def evaluate_distillation(model, dataset: DistillDataset, batch_size: int, accelerator,
+                          scoring: ScoringConfig) -> dict[str, float]:
+    """Held-out metrics of the student against the teacher (and the labels), sharded across processes.
+
+    * ``eval_loss``: the distillation loss; ``eval_kl``: mean KL(teacher || student) at T = 1 over
+      the factor heads; ``eval_kl_c_l``: the same for C_L as a two-way distribution;
+    * ``eval_mae``: mean |E_student[S_f] - label| over labelled (image, factor) pairs (stored scale);
+    * ``eval_dpcs_srcc``: Spearman correlation of the student's DPCS with the teacher's (both
+      through :func:`cleanmap_train.scoring.rows.score_rows`), when both vary.
+    """
+    was_training = model.training
+    model.eval()
+    dev = accelerator.device
+    sums = torch.zeros(6, dtype=torch.float64, device=dev)  # loss*n, n, kl, kl_c, abs_err, n_labels
+    pairs = []
+    idx = list(range(accelerator.process_index, len(dataset), accelerator.num_processes))
+    for start in range(0, len(idx), batch_size):
+        items = [dataset[i] for i in idx[start:start + batch_size]]
+        batch = {k: torch.stack([it[k] for it in items]).to(dev) for k in items[0]}
+        out = model(**batch)
+        b = len(items)
+        sums[0] += out.loss.double() * b
+        sums[1] += b
+        sums[2] += kd_kl(batch["teacher_probs"], out.score_logits).mean(-1).double().sum()
+        sums[3] += clarity_kd_kl(batch["teacher_c_l"], out.clear_logit).double().sum()
+        probs = torch.softmax(out.score_logits.double(), dim=-1)
+        expected = conf.expected_score(probs)  # (B, F)
+        mask = batch["labels"] != NO_LABEL
+        sums[4] += (expected - batch["labels"].double()).abs()[mask].sum()
+        sums[5] += mask.sum()
+        keys = dataset.targets.factor_keys
+        student_rows = rows_from_stored(probs.cpu().numpy(), conf.lane_clarity(out.clear_logit.double()).cpu().numpy(),
+                                        keys, scoring)
+        teacher_rows = rows_from_stored(batch["teacher_probs"].double().cpu().numpy(),
+                                        batch["teacher_c_l"].double().cpu().numpy(), keys, scoring)
+        pairs.extend((s["dpcs"], t["dpcs"]) for s, t in zip(student_rows, teacher_rows, strict=True))
+    sums = accelerator.reduce(sums, reduction="sum")
+    pairs = [p for chunk in accelerator.gather_object([pairs]) for p in chunk] if accelerator.num_processes > 1 else pairs
+    model.train(was_training)
+    n = float(sums[1].clamp(min=1))
+    metrics = {"eval_loss": float(sums[0]) / n, "eval_kl": float(sums[2]) / n, "eval_kl_c_l": float(sums[3]) / n,
+               "eval_examples": int(len(dataset))}
+    if sums[5] > 0:
+        metrics["eval_mae"] = float(sums[4] / sums[5])
+    if len(pairs) >= 2:
+        s, t = np.array(pairs).T
+        if np.ptp(s) > 0 and np.ptp(t) > 0:
+            metrics["eval_dpcs_srcc"] = float(stats.spearmanr(s, t).statistic)
+    return metrics

@@ -1,0 +1,75 @@
+"""The packed query: mask / positions layout, and equality with separate plain forwards."""
+
+import pytest
+import torch
+from transformers import DynamicCache, LlamaConfig, LlamaForCausalLM
+
+from cleanmap_train.scoring.candidates import CandidateTree
+from cleanmap_train.scoring.packing import PackedPrompts, PromptBlock
+
+EOS = 2
+# candidates "0".."9" and "10" with digit ids 10..19 (the tiny tokenizer's shape)
+TREE = CandidateTree.build(tuple((10 + d, EOS) for d in range(10)) + ((11, 10, EOS),))
+
+
+def test_layout_of_two_blocks():
+    blocks = [PromptBlock("fog", (40, 41, 42), tree=TREE), PromptBlock("lane_clarity", (50, 51), clear_token=60)]
+    p = PackedPrompts.build(blocks)
+    assert p.input_ids.tolist() == [40, 41, 42, 11, 50, 51]
+    assert p.position_offsets.tolist() == [0, 1, 2, 3, 0, 1]  # every block restarts after the prefix
+    assert p.read_index.tolist() == [2, 3, 5]  # fog: suffix end + node "1"; lane: suffix end
+    assert p.read_slices == (slice(0, 2), slice(2, 3))
+    expected = torch.tensor([
+        [1, 0, 0, 0, 0, 0],
+        [1, 1, 0, 0, 0, 0],
+        [1, 1, 1, 0, 0, 0],
+        [1, 1, 1, 1, 0, 0],  # the node sees its suffix and itself
+        [0, 0, 0, 0, 1, 0],  # the second block never sees the first
+        [0, 0, 0, 0, 1, 1],
+    ], dtype=torch.bool)
+    assert torch.equal(p.allowed, expected)
+    mask = p.attention_mask(prefix_len=3, batch=2, dtype=torch.float32, device=torch.device("cpu"))
+    assert mask.shape == (2, 1, 6, 9)
+    assert (mask[..., :3] == 0).all()  # the shared prefix is visible to everyone
+    assert mask[0, 0, 4, 3 + 3].item() == torch.finfo(torch.float32).min
+
+
+def test_bad_blocks_are_refused():
+    with pytest.raises(ValueError, match="exactly one"):
+        PromptBlock("fog", (1, 2))
+    with pytest.raises(ValueError, match="empty suffix"):
+        PromptBlock("fog", (), tree=TREE)
+
+
+@pytest.mark.parametrize("attn", ["sdpa", "eager"])
+def test_packed_pass_equals_separate_forwards(attn):
+    torch.manual_seed(0)
+    cfg = LlamaConfig(vocab_size=64, hidden_size=32, intermediate_size=64, num_hidden_layers=2,
+                      num_attention_heads=4, num_key_value_heads=2, max_position_embeddings=128)
+    lm = LlamaForCausalLM._from_config(cfg, attn_implementation=attn).eval()
+    # a tree with siblings and depth 2: answers (20 21 | 20 22 | 23 24 25 | 23 24 26) + EOS
+    branchy = CandidateTree.build(((20, 21, EOS), (20, 22, EOS), (23, 24, 25, EOS), (23, 24, 26, EOS)))
+    assert branchy.n_nodes == 3 and branchy.node_parent == (-1, -1, 1)
+    blocks = [PromptBlock("a", (30, 31, 32, 33), tree=TREE), PromptBlock("b", (40, 41), tree=branchy),
+              PromptBlock("lane_clarity", (50, 51, 52), clear_token=55)]
+    p = PackedPrompts.build(blocks)
+    prefix = torch.randn(3, 5, 32)  # (B, L, D): BOS + template + image embeddings stand-in
+    emb = lm.get_input_embeddings()
+
+    def plain_last(ids):  # the plain way: prefix + tokens in one causal forward, no cache
+        x = torch.cat([prefix, emb(torch.tensor(ids))[None].expand(3, -1, -1)], 1)
+        return lm(inputs_embeds=x).logits[:, -1]
+
+    with torch.no_grad():
+        cache = DynamicCache()
+        lm(inputs_embeds=prefix, cache=cache, use_cache=True)
+        packed = lm(inputs_embeds=emb(p.input_ids)[None].expand(3, -1, -1),
+                    attention_mask=p.attention_mask(5, 3, torch.float32, torch.device("cpu")),
+                    position_ids=p.position_ids(5, 3, torch.device("cpu")), cache=cache, use_cache=True,
+                    logits_to_keep=p.read_index).logits
+        for block, sl in zip(blocks, p.read_slices, strict=True):
+            reads = packed[:, sl]
+            assert torch.allclose(reads[:, 0], plain_last(list(block.suffix_ids)), atol=1e-5)
+            for j in range(block.tree.n_nodes if block.tree else 0):
+                path = [block.tree.node_tokens[a] for a in block.tree.ancestors(j)]
+                assert torch.allclose(reads[:, 1 + j], plain_last(list(block.suffix_ids) + path), atol=1e-5)
