@@ -31,8 +31,17 @@ from pathlib import Path
 
 import numpy as np
 
-from cleanmap_train.fusion import (POLICIES, FusionConfig, ICPConfig, LinkArea, LocalMap, fuse_link_area, fuse_points,
-                                   icp, lane_target)
+from cleanmap_train.fusion import (
+    POLICIES,
+    FusionConfig,
+    ICPConfig,
+    LinkArea,
+    LocalMap,
+    fuse_link_area,
+    fuse_points,
+    icp,
+    lane_target,
+)
 from cleanmap_train.fusion.dbscan_fusion import PRIOR_SOURCE
 from cleanmap_train.fusion.geometry import resample_polyline
 from cleanmap_train.fusion.icp import apply_transform, rigid_transform
@@ -86,14 +95,14 @@ def bench_points(prior, gt, sizes, repeat):
     for n in sizes:
         area = make_area(prior, gt, n, seed=n)
         n_real = sum(len(m.points) for m in area.local_maps)
-        t_icp = timed(lambda: [icp(m.points, target, normals) for m in area.local_maps], repeat)
-        t_icp_all = timed(lambda: [icp(m.points, target, normals, config=full) for m in area.local_maps], repeat)
+        t_icp = timed(lambda a=area: [icp(m.points, target, normals) for m in a.local_maps], repeat)
+        t_icp_all = timed(lambda a=area: [icp(m.points, target, normals, config=full) for m in a.local_maps], repeat)
         aligned = [icp(m.points, target, normals).apply(m.points) for m in area.local_maps]
         ppts, _ = lane_points(prior, 0.5)
         pts = np.concatenate(aligned + [ppts])
         src = np.concatenate([np.full(len(a), i) for i, a in enumerate(aligned)] + [np.full(len(ppts), PRIOR_SOURCE)])
-        t_dbscan = timed(lambda: fuse_points(pts, src), repeat)
-        t_total = timed(lambda: fuse_link_area(area, POLICIES["baseline"], FusionConfig()), repeat)
+        t_dbscan = timed(lambda p=pts, s=src: fuse_points(p, s), repeat)
+        t_total = timed(lambda a=area: fuse_link_area(a, POLICIES["baseline"], FusionConfig()), repeat)
         rows.append({"points": n_real, "icp_s": t_icp, "icp_all_points_s": t_icp_all, "dbscan_fusion_s": t_dbscan,
                      "fuse_link_area_s": t_total})
         print(f"{n_real:>9,d} pts  ICP {t_icp:8.3f} s  ICP(all) {t_icp_all:8.3f} s  DBSCAN {t_dbscan:8.3f} s  "

@@ -1,9 +1,10 @@
-"""Benchmark the synthetic generator (issue 3): time to make N images, label coverage, spread.
+"""Benchmark the synthetic generator (issue 3): time to make N images, label coverage, spread,
+and the calibration of each operator (mean measured visibility at each severity).
 
     .venv/bin/python eval/bench_synth.py [--n 1000] [--image-size 128] [--seed 0] [--num-proc 1 2]
 
-Prints a timing table, the label histogram (every factor's counts of 0..10) and the
-label-derived GCS/DPCS in the paper's bins, and writes them to
+Prints a timing table, the label histogram (every factor's counts of 0..10), the
+label-derived GCS/DPCS in the paper's bins and the operator calibration table, and writes them to
 eval/results/bench_synth.json. The data is synthetic (this framework's generator), not the
 paper's.
 """
@@ -19,11 +20,35 @@ from pathlib import Path
 
 import numpy as np
 
-from cleanmap_train.data.labels import confidence_histogram, factor_histogram, histogram_table, label_confidences
-from cleanmap_train.data.synth import generate_dataset
+from cleanmap_train.data.conditions import CONDITION_RECIPES, Plan, Step
+from cleanmap_train.data.contact_sheet import SHEET_ROWS
+from cleanmap_train.data.labels import (
+    confidence_histogram,
+    factor_histogram,
+    histogram_table,
+    label_confidences,
+)
+from cleanmap_train.data.scenes import render_scene, sample_scene
+from cleanmap_train.data.synth import apply_plan, generate_dataset, image_rng
 from cleanmap_train.factors import FACTOR_KEYS, NUM_ANSWERS
 
 RESULTS = Path(__file__).resolve().parent / "results"
+
+
+def calibration(image_size: int, scenes: int = 8, severities=(0, 2, 4, 6, 8, 10)) -> dict[str, list[float]]:
+    """Mean measured visibility of each contact-sheet operator row at each severity, same scenes."""
+    table = {}
+    for r, (label, condition, op, options) in enumerate(SHEET_ROWS):
+        lighting = CONDITION_RECIPES[condition].lighting
+        vis = np.zeros((scenes, len(severities)))
+        for j in range(scenes):
+            rng = image_rng(1000 + r, j, 0)
+            base = render_scene(sample_scene(rng, lighting), image_size, rng)
+            for k, s in enumerate(severities):
+                _, labels = apply_plan(base, Plan(condition, lighting, (Step(op, s, options),)), 77, j)
+                vis[j, k] = labels["visibility"]
+        table[label] = [round(float(v), 2) for v in vis.mean(0)]
+    return table
 
 
 def main() -> None:
@@ -61,8 +86,16 @@ def main() -> None:
           + ("" if len(full) == len(FACTOR_KEYS) else
              f" (missing: {', '.join(f'{k} {sorted(set(range(NUM_ANSWERS)) - set(coverage[k]))}' for k in FACTOR_KEYS if k not in full)})"))
     print(histogram_table(ds))
+    severities = (0, 2, 4, 6, 8, 10)
+    calib = calibration(args.image_size, severities=severities)
+    print(f"\noperator calibration: mean measured visibility over 8 scenes at {args.image_size} px")
+    print("| operator | " + " | ".join(f"s={s}" for s in severities) + " |")
+    print("|---|" + "---|" * len(severities))
+    for label, row in calib.items():
+        print(f"| {label} | " + " | ".join(f"{v:.1f}" for v in row) + " |")
     conf = label_confidences(ds)
-    conditions = {c: int(n) for c, n in zip(*np.unique(np.array(ds["condition"]), return_counts=True))}
+    names, counts = np.unique(np.array(ds["condition"]), return_counts=True)
+    conditions = {str(c): int(n) for c, n in zip(names, counts, strict=True)}
     result = {
         "data": "synthetic (cleanmap_train.data.synth), not the paper's data",
         "n": args.n, "image_size": args.image_size, "seed": args.seed, "cpu_count": os.cpu_count(),
@@ -74,6 +107,8 @@ def main() -> None:
         "label_dpcs_bins": confidence_histogram(conf["dpcs"]),
         "label_gcs_mean": float(np.nanmean(conf["gcs"])),
         "label_dpcs_mean": float(np.nanmean(conf["dpcs"])),
+        "calibration_severities": list(severities),
+        "calibration_mean_visibility": calib,
     }
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(result, indent=2))

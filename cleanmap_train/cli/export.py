@@ -60,7 +60,10 @@ def run(args) -> int:
         print(json.dumps(report))
     else:
         par = report["parity"]
-        print(f"exported {src} -> {args.out} ({'LoRA merged' if args.merge_lora else 'base + LoRA adapter'}, "
+        layout = 'LoRA merged' if args.merge_lora else 'base + LoRA adapter'
+        if report.get("model_type"):  # a self-contained model type (e.g. the distilled student), copied
+            layout = f"{report['model_type']}, copied as saved"
+        print(f"exported {src} -> {args.out} ({layout}, "
               f"{len(report['weights'])} safetensors files)")
         print(f"parity on the probe batch ({par['probe']}, {par['dtype']}): max |delta p| = "
               f"{par['max_abs_delta_p']:.2e}, max |delta C_L| = {par['max_abs_delta_c_l']:.2e} "

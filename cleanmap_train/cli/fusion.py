@@ -110,7 +110,15 @@ def _read_prior(args):
 
 
 def run_fusion(args) -> int:
-    from ..fusion import FusionConfig, LinkArea, MapError, fuse_link_area, parse_policy, read_lane_map, read_local_maps
+    from ..fusion import (
+        FusionConfig,
+        LinkArea,
+        MapError,
+        fuse_link_area,
+        parse_policy,
+        read_lane_map,
+        read_local_maps,
+    )
     from ..fusion.io_geojson import lanes_to_features, write_lane_map
     from . import UsageError
 
@@ -134,7 +142,7 @@ def run_fusion(args) -> int:
             continue
         lo, hi = pts.min(axis=0) - args.margin, pts.max(axis=0) + args.margin
 
-        def near(lane):
+        def near(lane, lo=lo, hi=hi):
             return bool(((lane.points >= lo) & (lane.points <= hi)).all(axis=1).any())
 
         mine = [lane for lane in prior if prior_area.get(lane.id, area_id) == area_id and near(lane)]

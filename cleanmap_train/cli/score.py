@@ -54,7 +54,7 @@ def run(args) -> int:
 
     from ..config import ConfigError
     from ..scoring import Scorer, ScoringConfig, score_dataset
-    from ..scoring.inputs import InputError
+    from ..scoring.inputs import InputError, open_inputs
     from ..scoring.writer import OutputError
     from . import UsageError
 
@@ -68,6 +68,10 @@ def run(args) -> int:
             visibility_route=args.visibility_route, dtype=args.dtype, device=args.device)
     except ConfigError as e:
         raise UsageError(str(e)) from None
+    try:
+        inputs = open_inputs(args.images)  # before the model loads: a bad PATH fails fast
+    except InputError as e:
+        raise UsageError(str(e)) from None
     state = PartialState()
     device = str(state.device) if config.device == "auto" else config.device
     _import_plugins()
@@ -76,7 +80,7 @@ def run(args) -> int:
     except (FileNotFoundError, ValueError) as e:
         raise UsageError(f"--model {args.model}: {e}") from None
     try:
-        summary = score_dataset(scorer, args.images, args.out, progress=not args.no_progress, state=state)
+        summary = score_dataset(scorer, inputs, args.out, progress=not args.no_progress, state=state)
     except (InputError, OutputError) as e:
         raise UsageError(str(e)) from None
     if state.is_main_process:

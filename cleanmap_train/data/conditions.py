@@ -17,9 +17,9 @@ over its range.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from types import MappingProxyType
-from typing import Mapping
 
 import numpy as np
 
@@ -136,7 +136,9 @@ def plan_at_quality(condition: str, quality: float, rng: np.random.Generator) ->
 
     The degradation level is ``10 (1 - quality)^QUALITY_GAMMA``; the primary severity is that
     level plus Gaussian jitter (sd 1), and each extra comes on with probability
-    ``0.7 (1 - quality)`` at 40-100% of the level. Quality 1 gives all zeros.
+    ``1.4 quality (1 - quality)`` (at most 0.35, none at either end) at 40-100% of the level.
+    Quality 1 gives all zeros. Few extras at low quality keep the penalty P near S_L there:
+    the paper's |S_L - P| would otherwise give an unusable image (S_L = 1, P = 8) a DPCS of 7.
     """
     q = float(quality)
     if not (0.0 <= q <= 1.0):
@@ -152,7 +154,7 @@ def plan_at_quality(condition: str, quality: float, rng: np.random.Generator) ->
     if r.primary is not None:
         steps.append(Step(r.primary, sev(level + jitter), r.primary_options))
     for op in r.extras:
-        if rng.random() < 0.7 * (1.0 - q):
+        if rng.random() < 1.4 * q * (1.0 - q):
             steps.append(Step(op, sev(level * rng.uniform(0.4, 1.0)), r.extra_options.get(op, {})))
     if r.primary is None and not steps and q < 1.0:
         # a clear day still needs some degradation at this quality: occlusion or wear

@@ -9,7 +9,7 @@ condition, sorted by visibility.
 from __future__ import annotations
 
 import io
-from typing import Sequence
+from collections.abc import Sequence
 
 import cv2
 import datasets

@@ -8,7 +8,7 @@ label is above 0, so it never contradicts the labels.
 
 from __future__ import annotations
 
-from typing import Mapping
+from collections.abc import Mapping
 
 from ..factors import VISIBILITY_KEY
 from .scenes import SceneParams

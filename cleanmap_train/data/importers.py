@@ -19,13 +19,13 @@ from __future__ import annotations
 import csv
 import io
 import json
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Iterator
 
 from PIL import Image
 
-from ..factors import FACTORS, FACTOR_KEYS, SCORE_MAX, SCORE_MIN
+from ..factors import FACTOR_KEYS, FACTORS, SCORE_MAX, SCORE_MIN
 from .schema import HUMAN_CONFIDENCE, METADATA_COLUMNS, check_score, check_timestamp, empty_row
 
 LANE_CONDITION = "lane_condition"

@@ -14,8 +14,8 @@ A null label (or an empty description) gives no sample for that task.
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Mapping, Sequence
 
 from ..factors import (
     FACTORS,

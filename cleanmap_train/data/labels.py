@@ -8,7 +8,7 @@ with a null ``visibility`` has no confidence (NaN).
 
 from __future__ import annotations
 
-from typing import Mapping, Sequence
+from collections.abc import Mapping, Sequence
 
 import numpy as np
 

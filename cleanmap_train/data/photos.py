@@ -7,13 +7,15 @@ are actually paint: bright and thin (a white top-hat of the CIELAB lightness plu
 along image rows, above ``PAINT_THRESHOLD``), in components of at least ``MIN_PAINT_PIXELS``.
 The operators and the visibility label then work on that paint mask, as on synthetic scenes.
 The photo itself is taken as free of degradation: only what the operators add is labelled.
+For dusk and night conditions the photo is first relit (:func:`relight`), as the renderer
+lights a synthetic scene, before the operators run.
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Sequence
 
 import cv2
 import datasets
@@ -22,7 +24,8 @@ from PIL import Image, UnidentifiedImageError
 
 from .conditions import check_conditions, condition_cycle, sample_plan
 from .describe import describe_conditions
-from .frame import Frame
+from .frame import Frame, to_float, to_uint8
+from .scenes import AMBIENT
 from .schema import empty_row
 from .synth import apply_plan, encode_png, image_rng, rows_to_dataset
 
@@ -108,6 +111,21 @@ def load_photo(pair: PhotoPair, image_size: int | None = None) -> Frame:
     return Frame(image=image, lane_mask=paint)
 
 
+def relight(frame: Frame, lighting: str) -> Frame:
+    """Give a daytime photo the scene lighting of a condition, as the renderer does for synthetic
+    scenes: the ground times :data:`~.scenes.AMBIENT` and, at dusk and night, a darker sky.
+    Not a labelled degradation (the night/darkness operators add that on top)."""
+    if lighting not in AMBIENT:
+        raise ValueError(f"lighting must be one of {tuple(AMBIENT)}, got {lighting!r}")
+    if lighting == "day":
+        return frame
+    img = to_float(frame.image) * np.array(AMBIENT[lighting], np.float32)
+    sky_gain = {"overcast": 1.0, "dusk": 0.7, "night": 0.2}[lighting]
+    horizon = int(np.ceil(frame.horizon_row()))
+    img[:horizon] *= sky_gain
+    return frame.with_image(to_uint8(img))
+
+
 def degrade_photos(pairs: Sequence[PhotoPair], n_per_image: int, seed: int,
                    conditions: Sequence[str] | None = None, image_size: int | None = None) -> datasets.Dataset:
     """``n_per_image`` degraded, labelled variants of every photo (rows follow FEATURES).
@@ -125,7 +143,7 @@ def degrade_photos(pairs: Sequence[PhotoPair], n_per_image: int, seed: int,
         for k in range(n_per_image):
             index = j * n_per_image + k
             plan = sample_plan(cycle[index % len(cycle)], image_rng(seed, index, 1))
-            frame, labels = apply_plan(base, plan, seed, index)
+            frame, labels = apply_plan(relight(base, plan.lighting), plan, seed, index)
             row = empty_row()
             row.update(labels)
             row.update(id=f"{pair.image.stem}-s{seed}-{k:03d}", image={"bytes": encode_png(frame.image), "path": None},

@@ -29,14 +29,15 @@ MARKING_RANGE_M = 140.0
 _SHIFT = 4
 _S = float(1 << _SHIFT)
 
-#: Sky colours (top, horizon) and the light on the ground (RGB gain) per lighting.
-_SKY = {
+#: Sky colours (top, horizon) per lighting.
+SKY = {
     "day": ((0.33, 0.53, 0.86), (0.74, 0.84, 0.95)),
     "overcast": ((0.62, 0.65, 0.7), (0.8, 0.82, 0.84)),
     "dusk": ((0.2, 0.17, 0.4), (0.96, 0.56, 0.3)),
     "night": ((0.01, 0.015, 0.04), (0.06, 0.06, 0.1)),
 }
-_AMBIENT = {
+#: The light on the ground per lighting (RGB gain); also used to relight real photos.
+AMBIENT = {
     "day": (1.0, 1.0, 1.0),
     "overcast": (0.86, 0.87, 0.9),
     "dusk": (0.66, 0.55, 0.46),
@@ -185,7 +186,7 @@ def _markings(cam: _Camera, p: SceneParams) -> tuple[list[np.ndarray], list[np.n
 
 
 def _sky(p: SceneParams, h: int, w: int, hz: float, rng: np.random.Generator) -> np.ndarray:
-    top, bottom = (np.array(c, np.float32) for c in _SKY[p.lighting])
+    top, bottom = (np.array(c, np.float32) for c in SKY[p.lighting])
     t = np.clip(np.arange(h, dtype=np.float32) / max(hz, 1.0), 0, 1)[:, None, None]
     sky = top * (1 - t) + bottom * t
     sky = np.repeat(sky, w, axis=1)
@@ -216,7 +217,7 @@ def render_scene(params: SceneParams, size: int | tuple[int, int], rng: np.rando
     depth = np.repeat(np.minimum(zrow, FAR_DEPTH_M).astype(np.float32)[:, None], w, axis=1)
 
     img = _sky(p, h, w, hz, rng)
-    amb = np.array(_AMBIENT[p.lighting], np.float32)
+    amb = np.array(AMBIENT[p.lighting], np.float32)
     # ground beside the road
     gtex = 0.75 + 0.5 * smooth_noise(rng, (h, w), 0.06 * w) * (0.6 + 0.4 * smooth_noise(rng, (h, w), 0.015 * w))
     ground = _ground_colour(p) * gtex[..., None] * amb

@@ -13,7 +13,7 @@ whatever ``n`` is or how many processes render. Labels:
 
 from __future__ import annotations
 
-from typing import Callable, Sequence
+from collections.abc import Callable, Sequence
 
 import cv2
 import datasets

@@ -18,8 +18,16 @@ from .io_lanelet2 import LANE_MARKING_TYPES, ROAD_EDGE_TYPES, read_lanelet2
 from .maps import LaneLine, LinkArea, LocalMap, MapChange, MapError
 from .pipeline import FusionConfig, LinkAreaResult, fuse_link_area
 from .reproduce import ReproduceConfig, reproduce
-from .selection import (POLICIES, SelectionPolicy, filter_images, parse_policy, select_all, select_in_band,
-                        select_top_k, select_top_k_in_band)
+from .selection import (
+                        POLICIES,
+                        SelectionPolicy,
+                        filter_images,
+                        parse_policy,
+                        select_all,
+                        select_in_band,
+                        select_top_k,
+                        select_top_k_in_band,
+)
 from .simulator import ConfidenceSource, SimulatedConfidence, SimulatorConfig, Traversal, simulate_local_maps
 from .tiling import Tile, pick_link_areas, tile_lanes
 

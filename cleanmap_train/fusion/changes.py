@@ -25,7 +25,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from .geometry import SegmentIndex, polyline_length, polyline_tangents, resample_polyline
-from .maps import LaneLine, MapChange, lane_points
+from .maps import LaneLine, MapChange
 
 
 @dataclass(frozen=True)
@@ -277,7 +277,3 @@ def change_scores(detected: list[MapChange], expected: list[MapChange], *, match
     return {"precision": correct / len(detected) if detected else None,
             "recall": len(found) / len(expected) if expected else None,
             "n_detected": len(detected), "n_expected": len(expected), "per_kind": per_kind}
-
-
-__all__ = ["ChangeConfig", "UpdateConfig", "UpdateResult", "add_lane_between", "change_scores", "delete_lane",
-           "lane_points", "midpoint_polyline", "modify_prior", "shift_lane", "update_map"]

@@ -2,11 +2,13 @@
 
 The aligned points of the selected local maps, and the prior map's lane points as the paper
 does, are clustered with ``sklearn.cluster.DBSCAN(algorithm="kd_tree")``; noise is dropped and
-every cluster that holds at least ``min_local_points`` local-map points becomes a lane line.
-Prior points help connect clusters and confirm them: a cluster that holds no prior point (a lane
-the prior does not know, or a false detection) must be seen by ``min_maps_new_lane`` distinct
-local maps. The lane's geometry comes from the local-map points only, so that an out-of-date
-prior cannot pull the fused lane towards itself.
+every cluster that holds at least ``min_local_points`` local-map points gives lane lines.
+Prior points help connect clusters and confirm lanes: a fused lane line with no prior point
+within ``link_distance`` (a lane the prior does not know, or a false detection) must be seen by
+``min_maps_new_lane`` distinct local maps within that distance. Support is counted per lane
+line, not per cluster, so that a fragment chained to a real lane does not borrow its support.
+The lane's geometry comes from the local-map points only, so that an out-of-date prior cannot
+pull the fused lane towards itself.
 
 ``eps`` follows the point density when not fixed: ``eps_scale`` times the median distance to
 the ``min_samples``-th neighbour, clipped to ``[eps_min, eps_max]`` (``eps_max`` stays below half
@@ -24,11 +26,11 @@ A cluster becomes polylines by ordering its points along their principal directi
 SVD) in bins of ``bin_length`` metres and tracking lines through the bins: points join the
 nearest track that passes within ``link_distance``, the rest start new tracks where their
 lateral offsets are more than ``line_gap`` apart (DBSCAN is single-linkage: a few noisy points
-between two lanes chain them into one cluster, which must still give two lane lines). Each track takes the median lateral
-position per bin, splits where no points fall for ``max_gap`` metres, is smoothed with a moving
-average and dropped when shorter than ``min_lane_length``. Clusters that curve by more than
-about 60 degrees inside one link area are not ordered correctly by this rule (the link areas
-here are road segments).
+between two lanes chain them into one cluster, which must still give two lane lines). Each
+track takes the median lateral position per bin, splits where no points fall for ``max_gap``
+metres, is smoothed with a moving average and dropped when shorter than ``min_lane_length``.
+Clusters that curve by more than about 60 degrees inside one link area are not ordered
+correctly by this rule (the link areas here are road segments).
 """
 
 from __future__ import annotations
@@ -40,7 +42,7 @@ from scipy.ndimage import uniform_filter1d
 from scipy.spatial import cKDTree
 from sklearn.cluster import DBSCAN
 
-from .geometry import as_points, principal_axes
+from .geometry import SegmentIndex, as_points, principal_axes
 from .maps import LaneLine
 
 PRIOR_SOURCE = -1  # source label of prior-map points
@@ -59,7 +61,7 @@ class DBSCANFusionConfig:
     include_prior: bool = True  # cluster the prior map's points too (the paper's setting)
     prior_spacing: float = 0.5  # m, sampling of prior lanes into points
     min_local_points: int = 5  # local-map points a cluster needs to become a lane
-    min_maps_new_lane: int = 2  # local maps that must see a cluster holding no prior point
+    min_maps_new_lane: int = 2  # local maps that must see a lane line with no prior point near it
     bin_length: float = 1.0  # m, vertex spacing of fused polylines
     min_bin_points: int = 2
     line_gap: float = 1.0  # m: lateral gap inside a bin that separates two new lines of one cluster
@@ -85,7 +87,8 @@ class FusionOutput:
     """Result of :func:`fuse_points`.
 
     ``labels (N,)`` is the cluster of every input point (-1 noise); ``lanes`` the fused lane
-    lines, each with ``support[i]`` = the number of distinct local maps among its points.
+    lines, each with ``support[i]`` = the number of distinct local maps with points within
+    ``link_distance`` of it.
     """
 
     lanes: list[LaneLine]
@@ -138,11 +141,13 @@ def _track_lines(s: np.ndarray, lat: np.ndarray, config: DBSCANFusionConfig) -> 
 
     Bins of ``bin_length`` are visited along ``s``. Each point of a bin joins the nearest live
     track (one that ended less than ``max_gap`` before) if it lies within ``link_distance`` of the
-    track's predicted lateral position (linear extrapolation of its last two steps); a track
-    that gets at least ``min_bin_points`` points continues with their medians. The remaining
-    points split into groups wherever two sorted lateral neighbours are more than ``line_gap``
-    apart, and each group of ``min_bin_points`` or more starts a new track. Returns per track the
-    arrays of medians ``(s, lat)``, ordered along ``s``.
+    track's last lateral position; a track that gets at least ``min_bin_points`` points continues
+    with their mean along-road and median lateral position. The remaining points split into
+    groups wherever two sorted lateral neighbours are more than ``line_gap`` apart, and each group
+    of ``min_bin_points`` or more starts a new track. Returns per track the arrays ``(s, lat)``,
+    ordered along ``s``. (No slope extrapolation: one bin hijacked by a dense crossing streak
+    would send it astray; lines within 20 degrees of the principal direction drift less than
+    0.4 m per 1 m bin.)
     """
     b = np.floor((s - s.min()) / config.bin_length).astype(np.int64)
     order = np.lexsort((lat, b))
@@ -150,19 +155,13 @@ def _track_lines(s: np.ndarray, lat: np.ndarray, config: DBSCANFusionConfig) -> 
     _, start, count = np.unique(b, return_index=True, return_counts=True)
     ts: list[list[float]] = []
     tl: list[list[float]] = []
-    for i0, k in zip(start, count):
+    for i0, k in zip(start, count, strict=True):
         ss, ls = s[i0:i0 + k], lat[i0:i0 + k]  # sorted by lateral offset inside the bin
         here = float(ss.mean())
         live = [t for t in range(len(ts)) if here - ts[t][-1] <= config.max_gap]
         free = np.ones(k, dtype=bool)
         if live:
-            pred = []
-            for t in live:
-                slope = 0.0
-                if len(ts[t]) >= 2 and ts[t][-1] > ts[t][-2]:
-                    slope = float(np.clip((tl[t][-1] - tl[t][-2]) / (ts[t][-1] - ts[t][-2]), -0.5, 0.5))
-                pred.append(tl[t][-1] + slope * (here - ts[t][-1]))
-            d = np.abs(ls[:, None] - np.asarray(pred)[None, :])
+            d = np.abs(ls[:, None] - np.asarray([tl[t][-1] for t in live])[None, :])
             nearest = np.argmin(d, axis=1)
             ok = d[np.arange(k), nearest] <= config.link_distance
             for j, t in enumerate(live):
@@ -174,11 +173,11 @@ def _track_lines(s: np.ndarray, lat: np.ndarray, config: DBSCANFusionConfig) -> 
         if free.sum() >= config.min_bin_points:
             fs, fl = ss[free], ls[free]
             cuts = np.flatnonzero(np.diff(fl) > config.line_gap) + 1
-            for gs, gl in zip(np.split(fs, cuts), np.split(fl, cuts)):
+            for gs, gl in zip(np.split(fs, cuts), np.split(fl, cuts), strict=True):
                 if len(gl) >= config.min_bin_points:
                     ts.append([float(gs.mean())])
                     tl.append([_sorted_median(gl)])
-    return [(np.array(a), np.array(c)) for a, c in zip(ts, tl)]
+    return [(np.array(a), np.array(c)) for a, c in zip(ts, tl, strict=True)]
 
 
 def cluster_to_polylines(points: np.ndarray, config: DBSCANFusionConfig) -> list[np.ndarray]:
@@ -191,7 +190,7 @@ def cluster_to_polylines(points: np.ndarray, config: DBSCANFusionConfig) -> list
     pieces = []
     for ts, tl in _track_lines((p - c) @ u, (p - c) @ n, config):
         cut = np.flatnonzero(np.diff(ts) > config.max_gap) + 1
-        for seg_s, seg_l in zip(np.split(ts, cut), np.split(tl, cut)):
+        for seg_s, seg_l in zip(np.split(ts, cut), np.split(tl, cut), strict=True):
             if len(seg_s) < 2 or seg_s[-1] - seg_s[0] < config.min_lane_length:
                 continue
             if config.smoothing_window > 1 and len(seg_l) >= config.smoothing_window:
@@ -227,10 +226,21 @@ def fuse_points(points: np.ndarray, source: np.ndarray, config: DBSCANFusionConf
         local = member & (src != PRIOR_SOURCE)
         if local.sum() < config.min_local_points:
             continue
-        n_maps = len(np.unique(src[local]))
-        if not (member & (src == PRIOR_SOURCE)).any() and n_maps < config.min_maps_new_lane:
+        pieces = cluster_to_polylines(p[local], config)
+        if not pieces:
             continue
-        for piece in cluster_to_polylines(p[local], config):
+        # support is judged per lane line, not per cluster: a fragment chained to a real lane
+        # must not borrow that lane's maps or prior points
+        near = SegmentIndex(pieces, max_piece=config.bin_length)
+        q = near.query(p[member])
+        close = q.distance <= config.link_distance
+        msrc = src[member]
+        for i, piece in enumerate(pieces):
+            on = close & (q.line == i)
+            n_maps = len(np.unique(msrc[on & (msrc != PRIOR_SOURCE)]))
+            known = bool((on & (msrc == PRIOR_SOURCE)).any())
+            if n_maps == 0 or (not known and n_maps < config.min_maps_new_lane):
+                continue
             lanes.append(LaneLine(f"fused:{len(lanes)}", piece, lane_type))
             support.append(int(n_maps))
     return FusionOutput(lanes, labels, eps, len(cluster_ids), int((labels < 0).sum()), support)

@@ -107,7 +107,7 @@ def clip_polyline_to_box(polyline: np.ndarray, box: tuple[float, float, float, f
     xmin, ymin, xmax, ymax = box
     pieces: list[list[np.ndarray]] = []
     current: list[np.ndarray] = []
-    for a, b in zip(p[:-1], p[1:]):
+    for a, b in zip(p[:-1], p[1:], strict=True):
         d = b - a
         t0, t1 = 0.0, 1.0
         inside = True

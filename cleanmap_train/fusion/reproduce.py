@@ -32,7 +32,7 @@ from .changes import ChangeConfig, modify_prior
 from .io_lanelet2 import LANE_MARKING_TYPES, ROAD_EDGE_TYPES, read_lanelet2
 from .maps import LinkArea, MapError
 from .pipeline import FusionConfig, LinkAreaResult, fuse_link_area, json_safe
-from .selection import POLICIES, parse_policy
+from .selection import parse_policy
 from .simulator import ConfidenceSource, SimulatedMap, SimulatorConfig, simulate_local_maps
 from .tiling import pick_link_areas, tile_lanes
 
@@ -135,7 +135,7 @@ def _ranking(policies, values, tol: float = 1e-9) -> str:
     """``a < b = c`` from the smallest value up (equal values joined by ``=``)."""
     order = sorted(policies, key=lambda p: values[p])
     text = order[0]
-    for prev, cur in zip(order, order[1:]):
+    for prev, cur in zip(order[:-1], order[1:], strict=True):
         text += (" = " if abs(values[cur] - values[prev]) <= tol else " < ") + cur
     return text
 
@@ -227,7 +227,7 @@ def reproduce(map_path, out_dir, *, seed: int = 0, n_link_areas: int = 6, maps_p
             results = list(ex.map(run_policies, areas, [config.policies] * len(areas), [config.fusion] * len(areas)))
     else:
         results = [run_policies(a, config.policies, config.fusion) for a in areas]
-    rows = [_row(a, r) for a, r in zip(areas, results)]
+    rows = [_row(a, r) for a, r in zip(areas, results, strict=True)]
     source_name = type(confidence_source).__name__ if confidence_source is not None else "SimulatedConfidence"
     table = {
         "data": (f"{len(areas)} link areas tiled from the Karlsruhe Lanelet2 map {Path(map_path).name} (real lane "
@@ -242,7 +242,7 @@ def reproduce(map_path, out_dir, *, seed: int = 0, n_link_areas: int = 6, maps_p
         "paper": {"per_area": {str(k): dict(v) for k, v in FUSION_AME.items()}, "mean": dict(FUSION_AME_MEAN),
                   "map_confidences": {str(k): list(v) for k, v in FUSION_MAP_CONFIDENCES.items()},
                   "note": "the paper's link areas and data (Daxing, Beijing); threshold = MiniGPT >= 7"},
-        "link_area_details": {a.id: {p: r.to_json() for p, r in res.items()} for a, res in zip(areas, results)},
+        "link_area_details": {a.id: {p: r.to_json() for p, r in res.items()} for a, res in zip(areas, results, strict=True)},
     }
     table = json_safe(table)
     (out_dir / "table.json").write_text(json.dumps(table, indent=1))
@@ -257,7 +257,3 @@ def reproduce(map_path, out_dir, *, seed: int = 0, n_link_areas: int = 6, maps_p
         pol = config.plot_policy if config.plot_policy in results[0] else config.policies[0]
         plot_link_area(areas[0], results[0][pol], out_dir / "link_area.png")
     return table
-
-
-__all__ = ["METRICS", "POLICIES", "TABLE_POLICIES", "ReproduceConfig", "build_link_areas", "reproduce",
-           "run_policies", "table_markdown"]

@@ -150,7 +150,7 @@ def simulate_local_map(ground_truth: list[LaneLine], traversal: Traversal, image
         raise ValueError(f"simulate_local_map ({traversal.local_map_id}): the link area has no lanes")
     allp = np.concatenate([lane.points for lane in ground_truth])
     c, u, n = principal_axes(allp)
-    s_all, l_all = (allp - c) @ u, (allp - c) @ n
+    s_all = (allp - c) @ u
     s0, s1 = float(s_all.min()), float(s_all.max())
     l_vehicle = _vehicle_lateral(ground_truth, c, n, rng)
     n_img = traversal.n_images

@@ -10,6 +10,10 @@ quantized weights would round them). After writing, a fixed probe batch is score
 original checkpoint and with the export, both in float32; any answer probability or C_L that
 differs by more than the tolerance (1e-4) fails the export and nothing is left at ``out``. The
 directory is written beside ``out`` first and moved into place only after the check passes.
+
+A model type other than the MLLM whose ``save_pretrained`` directory is already self-contained
+(the distilled student, ``cleanmap_student``) is copied as it is, with the scoring config, and
+checked the same way (:func:`_export_copy`).
 """
 
 from __future__ import annotations
@@ -20,10 +24,11 @@ import shutil
 from pathlib import Path
 
 import numpy as np
+import torch
 from PIL import Image
 from safetensors.torch import save_file
 
-from .loaders import CONFIG_NAME, MERGED_PROJECTOR, open_mllm, read_model_config
+from .loaders import CONFIG_NAME, MERGED_PROJECTOR, MLLM_MODEL_TYPE, load_scorer, open_mllm, read_model_config
 from .scorer import Scorer
 from .settings import ScoringConfig
 
@@ -123,14 +128,14 @@ def _save_merged(model, directory: Path) -> None:
     (directory / CONFIG_NAME).write_text(json.dumps(data, indent=2) + "\n")
 
 
-def _check_self_contained(directory: Path) -> list[str]:
+def _check_self_contained(directory: Path, needs_tokenizer: bool = True) -> list[str]:
     """Weight files of the export; raises if any is not safetensors or the config lacks model_type."""
     read_model_config(directory)
     files = [p for p in directory.rglob("*") if p.is_file()]
     pickled = [str(p.relative_to(directory)) for p in files if p.suffix in (".bin", ".pt", ".pth", ".ckpt")]
     if pickled:
         raise ExportError(f"{directory}: export holds non-safetensors weights {pickled}")
-    if not (directory / "tokenizer").is_dir():
+    if needs_tokenizer and not (directory / "tokenizer").is_dir():
         raise ExportError(f"{directory}: export has no tokenizer/")
     return sorted(str(p.relative_to(directory)) for p in files if p.suffix == ".safetensors")
 
@@ -161,19 +166,27 @@ def export_checkpoint(checkpoint: str | Path, out: str | Path, *, merge_lora: bo
     if out.exists() and any(out.iterdir()) and not overwrite:
         raise ExportError(f"{out}: exists and is not empty (pass overwrite / --force to replace it)")
     config = scoring_config or ScoringConfig.for_directory(src)
+    model_type = read_model_config(src)["model_type"]
+    if model_type != MLLM_MODEL_TYPE:  # e.g. a distilled student (cleanmap_student)
+        return _export_copy(src, out, model_type, config, merge_lora, tolerance, device)
     parity_cfg = dataclasses.replace(config, factors_set="all", weights={}, dtype="float32")
     images = probe_images()
 
-    # 1. the reference: the checkpoint as it is, scored in float32
-    reference = _probe_distributions(Scorer(open_mllm(src), parity_cfg, device=device), images)
-
-    # 2. write the export beside ``out`` from a fresh copy in its own dtypes
     model = open_mllm(src)
     if merge_lora and is_quantized(model.llm):
         raise ExportError(f"{src}: the base LLM is quantized; merging LoRA into quantized weights is refused "
                           "(export without --merge-lora)")
     if merge_lora and not hasattr(model.llm, "merge_and_unload"):
         raise ExportError(f"{src}: the LLM has no LoRA adapter to merge (already merged?)")
+
+    # 1. the reference: the checkpoint as it is, scored in float32. A float32 model is scored
+    # as loaded; any other is scored from a second copy, so the export keeps its own dtypes.
+    if all(p.dtype == torch.float32 for p in model.parameters()):
+        reference = _probe_distributions(Scorer(model, parity_cfg, device=device), images)
+    else:
+        reference = _probe_distributions(Scorer(open_mllm(src), parity_cfg, device=device), images)
+
+    # 2. write the export beside ``out``
     tmp = out.with_name(out.name + ".export-tmp")
     shutil.rmtree(tmp, ignore_errors=True)
     try:
@@ -199,6 +212,48 @@ def export_checkpoint(checkpoint: str | Path, out: str | Path, *, merge_lora: bo
                        "max_abs_delta_c_l": delta_c_l, "per_factor": deltas, "passed": max_delta <= tolerance},
         }
         if max_delta > tolerance:
+            raise ExportParityError(f"export of {src} differs from the checkpoint on the probe batch: "
+                                    f"max |delta p| = {max(deltas.values()):.3g}, |delta C_L| = {delta_c_l:.3g} "
+                                    f"> {tolerance:g}; nothing was written to {out}")
+        (tmp / EXPORT_INFO_NAME).write_text(json.dumps(report, indent=2) + "\n")
+        if out.exists():
+            shutil.rmtree(out)
+        tmp.rename(out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return report
+
+
+def _export_copy(src: Path, out: Path, model_type: str, config: ScoringConfig, merge_lora: bool,
+                 tolerance: float, device: str | None) -> dict:
+    """Export a model type whose ``save_pretrained`` directory is already self-contained (no
+    referenced base weights, no adapter; e.g. the distilled student): copy it with the scoring
+    config, open the copy with the loader registered for its ``model_type``, and check parity on
+    the probe batch (its own factor set, float32) as for the MLLM."""
+    if merge_lora:
+        raise ExportError(f"{src}: model_type {model_type!r} has no LoRA adapter to merge (export without --merge-lora)")
+    parity_cfg = dataclasses.replace(config, weights={}, dtype="float32")
+    images = probe_images()
+    reference = _probe_distributions(load_scorer(src, parity_cfg, device=device), images)
+    tmp = out.with_name(out.name + ".export-tmp")
+    shutil.rmtree(tmp, ignore_errors=True)
+    try:
+        shutil.copytree(src, tmp, ignore=shutil.ignore_patterns(EXPORT_INFO_NAME))
+        config.save(tmp)
+        weight_files = _check_self_contained(tmp, needs_tokenizer=False)
+        exported = _probe_distributions(load_scorer(tmp, parity_cfg, device=device), images)
+        deltas = {k: float(np.abs(exported[0][k] - reference[0][k]).max()) for k in reference[0]}
+        delta_c_l = float(np.abs(exported[1] - reference[1]).max())
+        passed = max(max(deltas.values()), delta_c_l) <= tolerance
+        report = {
+            "checkpoint": str(src), "out": str(out), "model_type": model_type, "merge_lora": False,
+            "weights": weight_files, "scoring_config": dataclasses.asdict(config),
+            "parity": {"probe": f"{len(images)} synthetic road-like images (probe_images, seed {PROBE_SEED})",
+                       "dtype": "float32", "tolerance": tolerance, "max_abs_delta_p": max(deltas.values()),
+                       "max_abs_delta_c_l": delta_c_l, "per_factor": deltas, "passed": passed},
+        }
+        if not passed:
             raise ExportParityError(f"export of {src} differs from the checkpoint on the probe batch: "
                                     f"max |delta p| = {max(deltas.values()):.3g}, |delta C_L| = {delta_c_l:.3g} "
                                     f"> {tolerance:g}; nothing was written to {out}")

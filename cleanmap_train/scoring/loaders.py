@@ -14,6 +14,7 @@ the model package opens such directories itself (docs/requests-for-model.md, ite
 
 from __future__ import annotations
 
+import importlib
 import json
 from collections.abc import Callable
 from pathlib import Path
@@ -28,6 +29,9 @@ MLLM_MODEL_TYPE = "cleanmap_mllm"
 MERGED_PROJECTOR = "projector.safetensors"
 
 _LOADERS: dict[str, ScorerLoader] = {}
+#: Model types whose loader another package registers; imported on first use, so that
+#: ``Scorer.from_pretrained(dir)`` needs no import by the user.
+LAZY_SCORER_MODULES: dict[str, str] = {"cleanmap_student": "cleanmap_train.distill.scorer"}
 
 
 def register_scorer(model_type: str, loader: ScorerLoader, *, replace: bool = False) -> None:
@@ -65,6 +69,8 @@ def load_scorer(directory: str | Path, config: ScoringConfig | None = None, devi
     """
     d = Path(directory)
     model_type = read_model_config(d)["model_type"]
+    if model_type not in _LOADERS and model_type in LAZY_SCORER_MODULES:
+        importlib.import_module(LAZY_SCORER_MODULES[model_type])
     if model_type not in _LOADERS:
         raise ValueError(f"{d / CONFIG_NAME}: no scorer registered for model_type {model_type!r} "
                          f"(registered: {', '.join(registered_model_types())}); the package that defines "

@@ -6,6 +6,8 @@ and their loader, AdamW with a warmup + cosine schedule over all steps, then run
 ``metrics.jsonl`` and the trackers, periodic held-out evaluation, atomic checkpoints and resume
 (same data order, same LR schedule, same RNG). It ends by writing ``OUTPUT_DIR/final/``, a
 ``CleanMapModel.save_pretrained`` directory that ``cleanmap score --model`` opens.
+A ``kind: distill`` recipe gets its model (a student), datasets and held-out evaluation from
+:func:`cleanmap_train.distill.training.build_distill_parts`; the loop itself is the same.
 """
 
 from __future__ import annotations
@@ -90,12 +92,21 @@ class _Run:
             project_config=ProjectConfiguration(project_dir=str(self.out), logging_dir=str(self.out / "logs")),
         )
         set_seed(run.seed)  # before the model: tower, LLM and LoRA init are all seeded
-        cfg = load_architecture(recipe.model.architecture, recipe.model.overrides)
-        model = CleanMapModel.from_config(cfg, init=recipe.model.init)
-        if recipe.model.gradient_checkpointing:
-            model.gradient_checkpointing_enable()
+        self._evaluate_fn = None
+        if recipe.kind == "distill":  # a student learns an exported scorer (cleanmap_train.distill)
+            from ..distill.training import build_distill_parts
+
+            parts = build_distill_parts(recipe, self.accelerator)
+            model, self._evaluate_fn = parts.model, parts.evaluate
+            self.train_set, self.eval_set = parts.train_set, parts.eval_set
+            self._make_loader(parts.collate_fn)
+        else:
+            cfg = load_architecture(recipe.model.architecture, recipe.model.overrides)
+            model = CleanMapModel.from_config(cfg, init=recipe.model.init)
+            if recipe.model.gradient_checkpointing:
+                model.gradient_checkpointing_enable()
+            self._build_data(model)
         self.raw_model = model
-        self._build_data(model)
         optimizer = build_optimizer(model, recipe.optim)
         self.model, self.optimizer, self.loader = self.accelerator.prepare(model, optimizer, self.loader)
         self.total_steps = run.max_steps or run.num_epochs * math.ceil(len(self.loader) / run.gradient_accumulation_steps)
@@ -120,7 +131,7 @@ class _Run:
         self.window = torch.tensor(restored, dtype=torch.float64, device=self.accelerator.device)
 
     def _build_data(self, model: CleanMapModel) -> None:
-        d, run = self.recipe.data, self.recipe.run
+        d = self.recipe.data
         tasks = expand_tasks(d.tasks)
         train_ds, eval_ds = load_splits(d.path, d.train_split, d.eval_split, d.eval_fraction, d.split_seed)
         src = str(d.path)
@@ -130,15 +141,25 @@ class _Run:
         self.eval_set = TaskExampleDataset(
             eval_ds, build_examples(eval_ds, tasks, f"{src} (held-out)", d.eval_max_rows), model.image_transform,
             f"{src} (held-out)")
+        self._make_loader(InstructionCollator(model.prompt_tokenizer))
+
+    def _make_loader(self, collate_fn) -> None:
+        d, run = self.recipe.data, self.recipe.run
         self.sampler = EpochSampler(len(self.train_set), run.seed)
         self.loader = torch.utils.data.DataLoader(
             self.train_set, batch_size=run.batch_size, sampler=self.sampler, num_workers=d.num_workers,
-            collate_fn=InstructionCollator(model.prompt_tokenizer),
+            collate_fn=collate_fn,
             # the loader's base seed comes from its own generator, not the global RNG, so
             # building a (skipping) iterator on resume leaves the dropout RNG stream untouched
             generator=torch.Generator().manual_seed(run.seed))
 
     # ------------------------------------------------------------------ steps
+    def _evaluate(self) -> dict:
+        run, acc = self.recipe.run, self.accelerator
+        if self._evaluate_fn is not None:
+            return self._evaluate_fn(self.model, self.eval_set, run.eval_batch_size, acc)
+        return evaluate(self.model, self.raw_model.prompt_tokenizer, self.eval_set, run.eval_batch_size, acc)
+
     def _epoch_position(self) -> float:
         return self.state.epoch + self.state.batches_in_epoch / max(1, len(self.loader))
 
@@ -218,7 +239,7 @@ class _Run:
                 st.batches_in_epoch += 1
                 self.window[0] += loss.detach().double()
                 self.window[1] += 1
-                samples += batch["input_ids"].shape[0] * acc.num_processes
+                samples += batch["pixel_values"].shape[0] * acc.num_processes
                 if not acc.sync_gradients:
                     continue
                 st.global_step += 1
@@ -226,8 +247,7 @@ class _Run:
                 step, done = st.global_step, st.global_step >= self.total_steps
                 do_eval = done or (run.eval_steps is not None and step % run.eval_steps == 0)
                 if do_eval:
-                    eval_metrics = evaluate(self.model, self.raw_model.prompt_tokenizer, self.eval_set,
-                                            run.eval_batch_size, acc)
+                    eval_metrics = self._evaluate()
                 if do_eval or done or step % run.logging_steps == 0:
                     last_log = self._log(eval_metrics if do_eval else None)
                     bar.set_postfix(loss=f"{last_log['loss']:.4f}")

@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 from ..config import load_config
+from ..distill.config import DistillSection
 from ..factors import FACTOR_KEYS, FACTOR_SETS
 
 #: Instruction tasks besides the factor keys (the data contract's InstructionSample.task values).
@@ -136,6 +137,12 @@ class TrainRecipe:
     optim: OptimSection = field(default_factory=OptimSection)
     run: RunSection = field(default_factory=RunSection)
     tracking: TrackingSection = field(default_factory=TrackingSection)
+    kind: Literal["mllm", "distill"] = "mllm"  # distill: a student learns an exported scorer (distill/)
+    distill: DistillSection | None = None      # teacher and loss of a kind: distill recipe
+
+    def __post_init__(self):
+        if (self.kind == "distill") != (self.distill is not None):
+            raise ValueError("kind: distill needs a distill: section, and only a distill recipe may have one")
 
 
 def load_recipe(path: str | Path, overrides: list[str] | None = None) -> TrainRecipe:

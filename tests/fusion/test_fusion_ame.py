@@ -2,9 +2,9 @@ import math
 
 import numpy as np
 import pytest
+from fusion_helpers import s_curve_lanes, straight_lanes
 
 from cleanmap_train.fusion import LaneLine, average_mapping_error, lateral_errors, mapping_metrics
-from fusion_helpers import s_curve_lanes, straight_lanes
 
 
 def test_ground_truth_against_itself_is_zero():

@@ -1,12 +1,23 @@
 import numpy as np
 import pytest
+from fusion_helpers import straight_lanes
 
-from cleanmap_train.fusion import (POLICIES, ChangeConfig, LaneLine, LinkArea, LocalMap, MapChange,
-                                   average_mapping_error, change_scores, fuse_link_area, modify_prior, update_map)
+from cleanmap_train.fusion import (
+    POLICIES,
+    ChangeConfig,
+    LaneLine,
+    LinkArea,
+    LocalMap,
+    MapChange,
+    average_mapping_error,
+    change_scores,
+    fuse_link_area,
+    modify_prior,
+    update_map,
+)
 from cleanmap_train.fusion.changes import add_lane_between, delete_lane, midpoint_polyline, shift_lane
 from cleanmap_train.fusion.geometry import resample_polyline
 from cleanmap_train.fusion.icp import apply_transform, rigid_transform
-from fusion_helpers import straight_lanes
 
 
 def _constructed():

@@ -1,10 +1,10 @@
 import numpy as np
 import pytest
+from fusion_helpers import s_curve_lanes, straight_lanes
 
 from cleanmap_train.fusion import DBSCANFusionConfig, fuse_points, mapping_metrics
 from cleanmap_train.fusion.dbscan_fusion import PRIOR_SOURCE, estimate_eps
 from cleanmap_train.fusion.geometry import resample_polyline
-from fusion_helpers import s_curve_lanes, straight_lanes
 
 
 def _maps(lanes, n_maps, rng, noise=0.05, spacing=0.5):
@@ -31,11 +31,11 @@ def test_two_lanes_chained_by_stray_points_still_give_two_lines():
     rng = np.random.default_rng(1)
     gt = straight_lanes(offsets=(0.0, 3.0))
     pts, src = _maps(gt, 3, rng)
-    bridge = np.column_stack([np.full(12, 5.0) + rng.normal(0, 0.1, 12), np.linspace(0, 3, 12)])  # a crossing streak
-    out = fuse_points(np.concatenate([pts, bridge, bridge + [0.2, 0]]),
-                      np.concatenate([src, np.zeros(12, int), np.ones(12, int)]), DBSCANFusionConfig(eps=0.6))
+    streak = np.column_stack([np.full(31, 5.0) + rng.normal(0, 0.05, 31), np.linspace(0, 3, 31)])  # across both
+    out = fuse_points(np.concatenate([pts, streak, streak + [0.1, 0]]),
+                      np.concatenate([src, np.zeros(31, int), np.ones(31, int)]))
     assert out.n_clusters == 1  # DBSCAN chains both lanes into one cluster ...
-    assert len(out.lanes) == 2  # ... the line tracking still separates them
+    assert len(out.lanes) == 2  # ... the line tracking still gives the two lanes
     assert mapping_metrics(out.lanes, gt)["ame"] < 0.05
 
 

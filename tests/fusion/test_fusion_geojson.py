@@ -2,10 +2,10 @@ import json
 
 import numpy as np
 import pytest
+from fusion_helpers import straight_lanes
 
 from cleanmap_train.fusion import LocalMap, MapError, read_lane_map, read_local_maps, write_lane_map
 from cleanmap_train.fusion.io_geojson import local_maps_to_features
-from fusion_helpers import straight_lanes
 
 
 def test_lane_map_round_trip(tmp_path):

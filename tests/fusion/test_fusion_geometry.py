@@ -1,8 +1,13 @@
 import numpy as np
 import pytest
 
-from cleanmap_train.fusion.geometry import (SegmentIndex, clip_polyline_to_box, polyline_length, principal_axes,
-                                            resample_polyline)
+from cleanmap_train.fusion.geometry import (
+    SegmentIndex,
+    clip_polyline_to_box,
+    polyline_length,
+    principal_axes,
+    resample_polyline,
+)
 
 
 def _brute(points, polylines):

@@ -1,11 +1,10 @@
 import numpy as np
 import pytest
+from fusion_helpers import s_curve_lanes, straight_lanes
 
 from cleanmap_train.fusion import ICPConfig, icp, lane_target
 from cleanmap_train.fusion.geometry import resample_polyline
 from cleanmap_train.fusion.icp import apply_transform, rigid_fit_svd, rigid_transform
-
-from fusion_helpers import s_curve_lanes, straight_lanes
 
 
 def _angle_deg(t):

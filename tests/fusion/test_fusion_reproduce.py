@@ -54,8 +54,8 @@ def test_parallel_equals_serial(osm_path):
     areas = [a for a, _ in build_link_areas(osm_path, seed=3, n_link_areas=2, images_per_map=6)]
     cfg = ReproduceConfig()
     serial = [run_policies(a, ("seq3",), cfg.fusion)["seq3"].metrics["ame"] for a in areas]
-    from concurrent.futures import ProcessPoolExecutor
     import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
 
     with ProcessPoolExecutor(2, mp_context=mp.get_context("spawn")) as ex:
         par = [r["seq3"].metrics["ame"] for r in ex.map(run_policies, areas, [("seq3",)] * 2, [cfg.fusion] * 2)]

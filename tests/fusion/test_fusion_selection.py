@@ -1,8 +1,17 @@
 import numpy as np
 import pytest
 
-from cleanmap_train.fusion import (POLICIES, LocalMap, MapError, filter_images, parse_policy, select_all,
-                                   select_in_band, select_top_k, select_top_k_in_band)
+from cleanmap_train.fusion import (
+    POLICIES,
+    LocalMap,
+    MapError,
+    filter_images,
+    parse_policy,
+    select_all,
+    select_in_band,
+    select_top_k,
+    select_top_k_in_band,
+)
 
 
 def test_band_picks_exactly_the_maps_inside():

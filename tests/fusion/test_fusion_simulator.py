@@ -1,12 +1,17 @@
 import numpy as np
 import pytest
+from fusion_helpers import straight_lanes
 
-from cleanmap_train.fusion import (ConfidenceSource, SimulatedConfidence, SimulatorConfig, Traversal,
-                                   simulate_local_maps)
+from cleanmap_train.fusion import (
+    ConfidenceSource,
+    SimulatedConfidence,
+    SimulatorConfig,
+    Traversal,
+    simulate_local_maps,
+)
 from cleanmap_train.fusion.geometry import SegmentIndex
 from cleanmap_train.fusion.icp import apply_transform
 from cleanmap_train.fusion.simulator import simulate_local_map
-from fusion_helpers import straight_lanes
 
 
 def test_errors_grow_as_quality_falls():

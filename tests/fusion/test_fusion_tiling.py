@@ -1,6 +1,13 @@
 import pytest
 
-from cleanmap_train.fusion import LANE_MARKING_TYPES, ROAD_EDGE_TYPES, LaneLine, pick_link_areas, read_lanelet2, tile_lanes
+from cleanmap_train.fusion import (
+    LANE_MARKING_TYPES,
+    ROAD_EDGE_TYPES,
+    LaneLine,
+    pick_link_areas,
+    read_lanelet2,
+    tile_lanes,
+)
 from cleanmap_train.fusion.tiling import direction_stats, min_line_gap
 
 

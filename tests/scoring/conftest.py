@@ -1,4 +1,4 @@
-"""Fixtures of the scoring tests: the tiny random MLLM, a briefly trained one, checkpoints, images."""
+"""Fixtures of the scoring tests: the tiny random MLLM, a constructed "10"-answering one, a checkpoint, images."""
 
 from __future__ import annotations
 
@@ -22,32 +22,35 @@ def tiny_model(seed: int = 0):
     return CleanMapModel.from_config(load_architecture("tiny"), init="random").eval()
 
 
-def teach(model, targets: list[tuple[str, str]], steps: int = 12, lr: float = 1e-2, seed: int = 0):
-    """Teacher-force ``(prompt, answer)`` pairs into ``model`` on random images.
+def ten_answer_model(seed: int = 1):
+    """The tiny model turned into a bigram model whose logits make "10" the visibility answer.
 
-    Trains only the last decoder layer, the final norm and the LM head (enough to memorise a few
-    answers, and cheap: the backward pass stops there); the image embeddings are computed once.
+    Zeroing every attention output and MLP down projection leaves the residual stream equal to
+    the current token's embedding, so the next-token logits depend on the current token only.
+    Three embeddings are set to orthogonal unit vectors and the LM head maps them on:
+    the prompt's last token -> "1", "1" -> "0", "0" -> EOS; "clear" also gets a high logit after
+    the prompt's last token (C_L near 1). All ids come from the model's tokenizer.
     """
-    torch.manual_seed(seed)
+    from cleanmap_train.factors import FACTORS
+
+    model = tiny_model(seed)
     base = model.llm.get_base_model()
-    params = list(base.parameters())
-    for p in params:
-        p.requires_grad_(True)
-    opt = torch.optim.Adam(params, lr=lr)
+    tok = model.tokenizer
+    last = model.prompt_tokenizer.prompt_tokens(FACTORS["visibility"].prompt).suffix[-1]
+    one, zero, clear = (tok.convert_tokens_to_ids(t) for t in ("1", "0", "clear"))
     with torch.no_grad():
-        image_embeds = model.encode_images(torch.randn(len(targets), 3, 112, 112))
-    tokens = model.tokenize([q for q, _ in targets], [a for _, a in targets])
-    model.train()
-    for _ in range(steps):
-        embeds = model.embed_inputs(tokens["input_ids"], tokens["image_mask"], image_embeds=image_embeds)
-        loss = model.llm(inputs_embeds=embeds, attention_mask=tokens["attention_mask"],
-                         position_ids=tokens["position_ids"], labels=tokens["labels"]).loss
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
-    for p in params:
-        p.requires_grad_(False)
-    return model.eval(), float(loss.detach())
+        for layer in base.model.layers:
+            layer.self_attn.o_proj.weight.zero_()
+            layer.mlp.down_proj.weight.zero_()
+        emb, head = base.model.embed_tokens.weight, base.lm_head.weight
+        basis = torch.eye(emb.shape[1])
+        for i, t in enumerate((last, one, zero)):
+            emb[t] = basis[i]
+        head[one] += basis[0]
+        head[zero] += basis[1]
+        head[tok.eos_token_id] += basis[2]
+        head[clear] += 0.5 * basis[0]
+    return model
 
 
 @pytest.fixture(scope="session")
@@ -58,17 +61,13 @@ def model():
 
 @pytest.fixture(scope="session")
 def ten_model():
-    """Tiny model taught to answer "10" to the visibility prompt and "clear" to the lane-clarity prompt."""
-    from cleanmap_train.factors import FACTORS, LANE_CLARITY_PROMPT
-
-    m, loss = teach(tiny_model(1), [(FACTORS["visibility"].prompt, "10"), (LANE_CLARITY_PROMPT, "clear")])
-    assert loss < 0.05, loss
-    return m
+    """The constructed "10"-answering tiny model (see :func:`ten_answer_model`)."""
+    return ten_answer_model()
 
 
 @pytest.fixture(scope="session")
 def checkpoint(tmp_path_factory, ten_model):
-    """``RUN/checkpoint-1`` of the briefly trained tiny model (model under ``model/``)."""
+    """``RUN/checkpoint-1`` (model under ``model/``) of the "10"-answering tiny model."""
     run = tmp_path_factory.mktemp("run")
     ten_model.save_pretrained(run / "checkpoint-1" / "model")
     return run / "checkpoint-1"

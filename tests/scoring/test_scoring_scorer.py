@@ -35,7 +35,7 @@ def test_prefix_cached_equals_plain_per_prompt_forward(scorer, model, road_image
 def test_distributions_sum_to_one_and_rows_are_consistent(scorer, road_images):
     probs, c_l = scorer.distributions(scorer.pixel_values(road_images))
     assert set(probs) == set(FACTOR_KEYS)
-    for key, p in probs.items():
+    for p in probs.values():
         assert p.shape == (3, 11)
         np.testing.assert_allclose(p.sum(-1), 1.0, atol=1e-9)
         assert (p >= 0).all()
@@ -74,6 +74,6 @@ def test_answer_10_is_told_from_1(ten_model, road_images):
     # the first-token reading (Q-Align's way) cannot tell them apart: "1" wins there
     first = first_token_logits(ten_model, px, FACTORS["visibility"].prompt)
     assert (first.argmax(-1) == 1).all()
-    assert (c_l > 0.9).all()  # taught "clear"
+    assert (c_l > 0.99).all()  # "clear" has logit 8 after the prompt
     rows = s.score_pixel_values(px)
     assert all(r["visibility"] == 10 for r in rows)  # distribution route: round(E) = 10

@@ -8,17 +8,17 @@ unchanged.
 
 from __future__ import annotations
 
-import numpy as np
 import cv2
+import numpy as np
 
 from ..frame import Frame, check_severity, odd, to_float, to_uint8, unit
 
-#: Motion-blur length at severity 10, as a fraction of min(H, W).
-MOTION_LENGTH_AT_10 = 0.075
-#: Defocus disk radius at severity 10, as a fraction of min(H, W).
-DEFOCUS_RADIUS_AT_10 = 0.035
+#: Motion-blur length at severity 10, as a fraction of min(H, W) (it grows as (s/10)^1.5).
+MOTION_LENGTH_AT_10 = 0.12
+#: Defocus disk radius at severity 10, as a fraction of min(H, W) (grows as (s/10)^1.5).
+DEFOCUS_RADIUS_AT_10 = 0.05
 #: Night blur: longer exposure (fraction of min(H, W) at severity 10) and sensor noise sigma.
-NIGHT_MOTION_LENGTH_AT_10 = 0.08
+NIGHT_MOTION_LENGTH_AT_10 = 0.12
 NIGHT_NOISE_SIGMA_AT_10 = 0.04
 _SHIFT = 4  # sub-pixel bits for cv2 drawing
 _SCALE = 1 << _SHIFT
@@ -57,8 +57,8 @@ def _convolve(image: np.ndarray, kernel: np.ndarray) -> np.ndarray:
 def blur_day(frame: Frame, severity: float, rng: np.random.Generator, *, kind: str | None = None) -> Frame:
     """Daytime camera blur: ``kind`` "motion" (line kernel, random angle) or "defocus" (disk).
 
-    Kernel size grows linearly with severity (``MOTION_LENGTH_AT_10`` / ``DEFOCUS_RADIUS_AT_10``
-    of min(H, W) at 10). ``kind=None`` picks one at random.
+    Kernel size grows as (s/10)^1.5 (``MOTION_LENGTH_AT_10`` / ``DEFOCUS_RADIUS_AT_10`` of
+    min(H, W) at 10). ``kind=None`` picks one at random.
     """
     s = check_severity("blur_day", severity)
     kind = kind or ("motion" if rng.random() < 0.5 else "defocus")
@@ -69,9 +69,9 @@ def blur_day(frame: Frame, severity: float, rng: np.random.Generator, *, kind: s
         return frame.with_image(frame.image.copy())
     side = min(frame.size)
     if kind == "motion":
-        kernel = motion_kernel(1.0 + unit(s) * MOTION_LENGTH_AT_10 * side, angle)
+        kernel = motion_kernel(1.0 + unit(s) ** 1.5 * MOTION_LENGTH_AT_10 * side, angle)
     else:
-        kernel = defocus_kernel(0.5 + unit(s) * DEFOCUS_RADIUS_AT_10 * side)
+        kernel = defocus_kernel(0.5 + unit(s) ** 1.5 * DEFOCUS_RADIUS_AT_10 * side)
     return frame.with_image(_convolve(frame.image, kernel))
 
 
@@ -82,7 +82,7 @@ def blur_night(frame: Frame, severity: float, rng: np.random.Generator) -> Frame
     if s == 0:
         return frame.with_image(frame.image.copy())
     u = unit(s)
-    kernel = motion_kernel(1.0 + u * NIGHT_MOTION_LENGTH_AT_10 * min(frame.size), angle)
+    kernel = motion_kernel(1.0 + u**1.5 * NIGHT_MOTION_LENGTH_AT_10 * min(frame.size), angle)
     img = to_float(_convolve(frame.image, kernel))
     h, w = frame.size
     luma = rng.standard_normal((h, w, 1), dtype=np.float32)

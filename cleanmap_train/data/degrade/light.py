@@ -107,11 +107,11 @@ def streetlight_glare(frame: Frame, severity: float, rng: np.random.Generator) -
     bloom = cv2.GaussianBlur(heads, (0, 0), sigma) * (6.0 + 30.0 * u)
     pools = cv2.GaussianBlur(pools, (0, 0), 0.5 * sigma) * frame.road_region()
     light = np.clip(heads + u * (bloom + 0.9 * pools), 0.0, 1.0)
-    veil = 0.4 * u * np.clip(cv2.GaussianBlur(heads, (0, 0), 0.35 * w) * 60.0, 0.0, 1.0)
+    veil = (0.3 * u + 0.35 * u**3) * np.clip(cv2.GaussianBlur(heads, (0, 0), 0.35 * w) * 60.0, 0.0, 1.0)
     img = to_float(frame.image)
     # light scattered in the lens blurs the lanes where the glow is strong
-    blurred = cv2.GaussianBlur(img, (0, 0), 0.004 * w + 0.02 * u * w)
-    wgt = np.clip(u * (light + veil) * 1.5 + 0.5 * u, 0.0, 1.0)[..., None]
+    blurred = cv2.GaussianBlur(img, (0, 0), 0.004 * w + 0.035 * u * w)
+    wgt = np.clip(u * (light + veil) * 1.5 + 0.7 * u, 0.0, 1.0)[..., None]
     img = img * (1 - wgt) + blurred * wgt
     glow_colour = np.array([1.0, 0.82, 0.55], np.float32)  # sodium-vapour orange
     add = np.clip(light + veil, 0.0, 1.0)[..., None] * glow_colour
@@ -140,7 +140,7 @@ def illumination(frame: Frame, severity: float, rng: np.random.Generator, *, mod
     u = unit(s)
     img = to_float(frame.image)
     if mode == "over_exposure":
-        img = img * (1.0 + 1.6 * u)
+        img = img * (1.0 + 1.6 * u + 1.0 * u**3)
         yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
         dist = np.hypot(xx - sun_u, yy - sun_v) / w
         flare = np.exp(-dist / (0.15 + 0.35 * u))[..., None]
@@ -152,7 +152,7 @@ def illumination(frame: Frame, severity: float, rng: np.random.Generator, *, mod
         ground[int(np.ceil(frame.horizon_row())):, :] = True  # shadows fall on the ground, not the sky
         shadow = ((field < np.quantile(field, coverage)) & ground).astype(np.float32)
         shadow = cv2.GaussianBlur(shadow, (0, 0), 0.6 + 0.002 * w)  # hard edges, slight penumbra
-        gain = (1.0 - 0.9 * u) * shadow + (1.0 + 0.5 * u) * (1.0 - shadow)
+        gain = (1.0 - 0.9 * u) * shadow + (1.0 + 0.2 * u) * (1.0 - shadow)
         cool = 1.0 + np.array([-0.05, 0.0, 0.08], np.float32) * shadow[..., None] * u  # skylight in shadow
         img = img * gain[..., None] * cool
     else:  # darkness: the ground ends at DARKNESS_REFERENCE * 10^-u (or lower), a decade at 10

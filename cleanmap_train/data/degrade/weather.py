@@ -81,7 +81,7 @@ def rain(frame: Frame, severity: float, rng: np.random.Generator) -> Frame:
     wet = img * (1.0 - 0.35 * u) + 0.45 * u * smear
     img = img * (1.0 - road) + wet * road
     # spray and mist: a light depth haze
-    img = haze(img, frame.depth_map(), 0.06 * u * u, np.array([0.62, 0.64, 0.67], np.float32))
+    img = haze(img, frame.depth_map(), 0.06 * u * u + 0.1 * u**4, np.array([0.62, 0.64, 0.67], np.float32))
     # streaks
     sparse = (rng.random((h, w), dtype=np.float32) < 0.015 * u).astype(np.float32)
     sparse *= rng.uniform(0.5, 1.0, (h, w)).astype(np.float32)
@@ -129,7 +129,7 @@ def snow(frame: Frame, severity: float, rng: np.random.Generator) -> Frame:
         xs = rng.uniform(0, w, n)
         ys = rng.uniform(0, h, n)
         rs = rng.uniform(0.3, 1.4, n) * max(1.0, side / 200.0)
-        for x, y, r in zip(xs, ys, rs):
+        for x, y, r in zip(xs, ys, rs, strict=True):
             cv2.circle(flakes, (int(x * 16), int(y * 16)), max(4, int(r * 16)), 1.0, -1, cv2.LINE_AA, 4)
         flakes = cv2.GaussianBlur(flakes, (0, 0), 0.4 + side / 600.0)
     img = img * (1.0 - flakes[..., None]) + 0.97 * flakes[..., None]

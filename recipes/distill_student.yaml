@@ -1,0 +1,77 @@
+# Distil an exported CleanMAP scorer (the teacher) into a vision-only student (issue 9).
+#
+# Run (CPU or one GPU; multi-GPU through accelerate launch as for every recipe):
+#   cleanmap train --config recipes/distill_student.yaml --data DATASET_DIR --output-dir runs/distill \
+#     distill.teacher=TEACHER_EXPORT_DIR
+#   cleanmap export --checkpoint runs/distill/final --out runs/distill/export   # validates, copies
+#   cleanmap score --model runs/distill/export --images IMAGES --out scores.jsonl
+#   python eval/distill_benchmark.py --teacher TEACHER_EXPORT_DIR --student runs/distill/export --data HELD_OUT
+#
+# Why a vision-only student: the teacher scores each image with a tower pass, a prefix pass and a
+# packed LLM pass over every prompt, and needs a tokenizer; what deployment needs from it is only the
+# per-factor 11-way distributions and C_L. A small conv tower with one 11-way head per factor and a
+# lane-clarity head predicts them directly: no tokenizer, no LLM, many times smaller and faster
+# (on-vehicle and fleet-scale scoring). Its rows go through the same score_rows as the teacher's, so
+# GCS and DPCS are computed by one definition.
+#
+# The teacher's distributions are computed once per image and cached under distill.cache_dir
+# (keyed by teacher fingerprint, dataset fingerprint and image id): a resume or a second epoch
+# does not run the teacher again.
+
+kind: distill                      # the training loop builds a student + KD loss instead of the MLLM
+
+distill:
+  teacher: runs/tiny_cpu/export    # exported scorer directory (cleanmap export); override on the command line
+  kd_ratio: 0.9                    # loss = kd_ratio * T^2 * KL(teacher || student) + (1 - kd_ratio) * CE(labels)
+  temperature: 2.0                 # T of the softened teacher and student distributions
+  cache_dir: null                  # teacher cache (null: OUTPUT_DIR/teacher_cache); share it across runs
+  factors_set: null                # factors the student learns (null: the teacher's scoring_config.json)
+  teacher_batch_size: null         # teacher images per forward while caching (null: its scoring config)
+  teacher_dtype: auto              # dtype of the teacher while caching (auto: as exported)
+
+model:
+  architecture: student_resnet10t_half  # cleanmap_train/distill/configs/*.json (or a path): half-width resnet10t, 128 px
+  init: random                     # the student's tower starts from random weights (nothing is downloaded)
+  overrides: {}                    # student architecture keys, e.g. {vision: {image_size: 112}} for a 112 px teacher
+  gradient_checkpointing: false    # timm set_grad_checkpointing on the tower (not needed at this size)
+
+data:
+  path: null                       # datasets save_to_disk directory; give --data DIR
+  tasks: [all, lane_clarity]       # labels that enter the CE term where the dataset has them (factor keys, lane_clarity)
+  train_split: train               # split used when the directory holds a DatasetDict
+  eval_split: validation           # held-out split if present, else eval_fraction of the rows
+  eval_fraction: 0.1               # rows held out when there is no validation split
+  split_seed: 0                    # seed of the held-out split (the same split as the teacher's recipe)
+  eval_max_rows: 200               # held-out rows per evaluation
+  max_train_rows: null             # use every training row
+  num_workers: 0                   # DataLoader workers (decoding is cheap at 128 px)
+
+optim:
+  lr: 2.0e-3                       # a small conv net from scratch takes a large LR
+  weight_decay: 0.01               # not applied to biases and norm weights
+  betas: [0.9, 0.999]              # AdamW betas
+  eps: 1.0e-8                      # AdamW epsilon
+  schedule: cosine                 # cosine decay after warmup
+  warmup_ratio: 0.05               # linear warmup over 5% of all optimizer steps
+  max_grad_norm: 1.0               # gradient clipping
+
+run:
+  output_dir: runs/distill         # checkpoints, metrics.jsonl, teacher_cache.json, final/
+  seed: 42                         # set before the student is created
+  num_epochs: 30                   # the cached teacher makes every epoch cheap
+  max_steps: null                  # null: num_epochs x steps per epoch
+  batch_size: 32                   # images per step (one example per image: all heads at once)
+  eval_batch_size: 64              # held-out images per forward
+  gradient_accumulation_steps: 1   # effective batch = batch_size x processes x this
+  mixed_precision: auto            # bf16/fp16 on a GPU that has it, fp32 on a CPU (the loss is always fp32)
+  logging_steps: 20                # one metrics.jsonl line per 20 optimizer steps
+  eval_steps: 200                  # held-out KL / MAE / DPCS SRCC vs the teacher every 200 steps and at the end
+  save_steps: 500                  # checkpoint-N every 500 steps (resume reuses the teacher cache)
+  save_total_limit: 2              # keep the newest 2 checkpoints
+  progress_bar: true               # tqdm on the main process
+
+tracking:
+  report_to: []                    # [wandb] or [tensorboard] to log there too (metrics.jsonl always)
+  project: cleanmap                # wandb project / tensorboard run group
+  run_name: distill_student        # wandb run name
+  wandb_mode: offline              # WANDB_MODE in the environment wins

@@ -1,0 +1,45 @@
+"""Helpers of the distillation tests (imported by conftest.py and the test modules)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import torch
+
+REPO = Path(__file__).resolve().parents[2]
+RECIPE = REPO / "recipes" / "distill_student.yaml"
+IMAGE_SIZE = 64
+TEACHER_OVERRIDES = {
+    "vision.image_size": IMAGE_SIZE, "llm.config.hidden_size": 64, "llm.config.intermediate_size": 128,
+    "llm.config.num_hidden_layers": 1, "llm.config.num_attention_heads": 2, "llm.config.num_key_value_heads": 2,
+    "lora.r": 8,
+}
+#: The short run: constant LR, no warmup, a checkpoint at step 3, held-out evaluation every step.
+RUN_ARGS = ["--max-steps", "6", "model.overrides.vision.image_size=64", "run.batch_size=10", "run.save_steps=3",
+            "run.eval_steps=1", "run.logging_steps=1", "run.progress_bar=false", "optim.lr=3e-3",
+            "optim.schedule=constant", "optim.warmup_ratio=0.0", "data.eval_fraction=0.25"]
+
+
+def make_teacher(directory: Path, seed: int = 0) -> Path:
+    """A tiny random teacher directory (config, weights, tokenizer, scoring config: clear_day)."""
+    from cleanmap_train.model import CleanMapModel, load_architecture
+    from cleanmap_train.scoring import ScoringConfig
+
+    torch.manual_seed(seed)
+    model = CleanMapModel.from_config(load_architecture("tiny_conv", TEACHER_OVERRIDES), init="random")
+    model.save_pretrained(directory)
+    ScoringConfig(factors_set="clear_day", batch_size=20).save(directory)
+    return directory
+
+
+def train_cli(out: Path, teacher: Path, data: Path, *extra: str) -> int:
+    """``cleanmap train --config recipes/distill_student.yaml`` with the short-run arguments."""
+    from cleanmap_train.cli import main
+
+    return main(["train", "--config", str(RECIPE), "--data", str(data), "--output-dir", str(out),
+                 f"distill.teacher={teacher}", *RUN_ARGS, *extra])
+
+
+def read_metrics(out: Path) -> list[dict]:
+    return [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines() if line.strip()]
