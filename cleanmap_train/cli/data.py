@@ -42,12 +42,14 @@ def register(sub) -> None:
 
     s = dsub.add_parser("synth", help="generate a labelled synthetic dataset")
     s.add_argument("--out", type=Path, required=True, help="output dataset directory")
-    s.add_argument("--n", type=_positive, required=True, help="number of images")
-    s.add_argument("--seed", type=int, required=True, help="seed (same seed, same bytes)")
-    s.add_argument("--image-size", type=_size, default=448, help="square image side in pixels (default 448)")
+    s.add_argument("--config", type=Path, default=None,
+                   help="YAML with SynthConfig keys (n, seed, image_size, conditions, num_proc); flags override it")
+    s.add_argument("--n", type=_positive, default=None, help="number of images (required without --config)")
+    s.add_argument("--seed", type=int, default=None, help="seed (same seed, same bytes; default 0)")
+    s.add_argument("--image-size", type=_size, default=None, help="square image side in pixels (default 448)")
     s.add_argument("--conditions", nargs="+", choices=CONDITIONS, default=None, metavar="COND",
                    help=f"conditions to generate (default all: {' '.join(CONDITIONS)})")
-    s.add_argument("--num-proc", type=_positive, default=1, help="worker processes (same output)")
+    s.add_argument("--num-proc", type=_positive, default=None, help="worker processes (same output; default 1)")
     s.add_argument("--overwrite", action="store_true", help="replace an existing dataset at --out")
     s.set_defaults(func=run_synth)
 
@@ -127,18 +129,30 @@ def _quoted(parts: list[str]) -> str:
 
 # --------------------------------------------------------------------------- commands
 def run_synth(args) -> int:
-    from ..data.synth import generate_dataset
+    from ..config import ConfigError, from_dict, load_yaml
+    from ..data.synth import SynthConfig, generate_from_config
+    from . import UsageError
 
+    try:
+        data = load_yaml(args.config) if args.config else {}
+        flags = {"n": args.n, "seed": args.seed, "image_size": args.image_size,
+                 "conditions": args.conditions, "num_proc": args.num_proc}
+        data.update({k: v for k, v in flags.items() if v is not None})
+        if "n" not in data:
+            raise UsageError("--n is required (or give n in --config)")
+        cfg = from_dict(SynthConfig, data, source=str(args.config) if args.config else "command line")
+    except ConfigError as e:
+        raise UsageError(str(e)) from None
     _prepare_out(args.out, args.overwrite)
     t0 = time.perf_counter()
-    ds = generate_dataset(args.n, args.seed, args.image_size, args.conditions, num_proc=args.num_proc)
+    ds = generate_from_config(cfg)
     seconds = time.perf_counter() - t0
-    conds = args.conditions or list(CONDITIONS)
-    cmd = _command_line(_quoted(["synth", "--out", args.out, "--n", args.n, "--seed", args.seed,
-                                 "--image-size", args.image_size, "--conditions", *conds]))
+    conds = list(cfg.conditions or CONDITIONS)
+    cmd = _command_line(_quoted(["synth", "--out", args.out, "--n", cfg.n, "--seed", cfg.seed,
+                                 "--image-size", cfg.image_size, "--conditions", *conds]))
     _save(ds, args.out, kind="synthetic", command=cmd,
-          parameters={"n": args.n, "seed": args.seed, "image_size": args.image_size, "conditions": " ".join(conds)})
-    print(f"generated in {seconds:.1f} s ({1000 * seconds / args.n:.1f} ms per image)")
+          parameters={"n": cfg.n, "seed": cfg.seed, "image_size": cfg.image_size, "conditions": " ".join(conds)})
+    print(f"generated in {seconds:.1f} s ({1000 * seconds / cfg.n:.1f} ms per image)")
     return 0
 
 
@@ -150,7 +164,7 @@ def run_degrade(args) -> int:
         pairs = pair_images_and_masks(args.images, args.masks)
         _prepare_out(args.out, args.overwrite)
         ds = degrade_photos(pairs, args.n_per_image, args.seed, args.conditions, args.image_size)
-    except PhotoError as e:
+    except (PhotoError, ValueError) as e:
         raise UsageError(str(e)) from None
     cmd = _command_line(_quoted(["degrade", "--images", args.images, "--masks", args.masks, "--out", args.out,
                                  "--n-per-image", args.n_per_image, "--seed", args.seed]))

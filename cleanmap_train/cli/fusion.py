@@ -55,6 +55,9 @@ def register(sub) -> None:
     u.add_argument("--report", type=Path, help="JSON report (default: OUT with .report.json)")
     u.add_argument("--ground-truth", type=Path, help="ground-truth lanes (GeoJSON) for AME and coverage")
     u.add_argument("--origin", help="LAT,LON of the metric frame when the prior is a Lanelet2 .osm")
+    u.add_argument("--line-types", default="line_thin,line_thick",
+                   help="way types read from a Lanelet2 prior, comma-separated (add road_border,curbstone "
+                        "for road edges)")
     u.add_argument("--margin", type=float, default=20.0,
                    help="prior lanes within this many metres of a link area's points take part (default 20)")
     u.add_argument("--config", type=Path, help="YAML with FusionConfig keys")
@@ -105,7 +108,8 @@ def _read_prior(args):
             except ValueError:
                 raise UsageError(f"--origin: expected LAT,LON, got {args.origin!r}") from None
             origin = (lat, lon)
-        return read_lanelet2(args.prior, origin=origin).lanes, {}
+        types = tuple(t.strip() for t in args.line_types.split(",") if t.strip())
+        return read_lanelet2(args.prior, origin=origin, line_types=types).lanes, {}
     return read_lane_map(args.prior)
 
 

@@ -5,13 +5,12 @@ defines it and the *extra* operators that may come on top (camera blur, vehicles
 A :class:`Plan` is the list of (operator, severity, options) for one image, in the order they
 are applied: paint wear first, then vehicles, then light and weather, camera blur last.
 
-Severities are integers 0..10. :func:`sample_plan` draws the primary severity 1..10 slightly skewed towards mild (a rainy
-image has some rain; severity 0 of every factor comes from the other conditions) and
-each extra with probability ``EXTRA_PROBABILITY`` at a severity 1..10 skewed towards mild
-(``1 + floor(10 U^EXTRA_SKEW)``, U uniform), so every factor label covers 0..10 while stacked
-degradations do not push most images to zero visibility: the label-derived confidence spreads
-over its range.
-:func:`plan_at_quality` instead ties all severities to one quality level (1 = pristine,
+Severities are integers 0..10. :func:`sample_plan` draws the primary severity 1..10, slightly
+skewed towards mild (a rainy image has some rain; severity 0 of every factor comes from the
+other conditions), and each extra with probability ``EXTRA_PROBABILITY`` at a severity 1..10
+skewed towards mild (``1 + floor(10 U^EXTRA_SKEW)``, U uniform). So every factor label covers
+0..10 while stacked degradations do not push most images to zero visibility, and the
+label-derived confidence spreads over its range. :func:`plan_at_quality` instead ties all severities to one quality level (1 = pristine,
 0 = unusable), for simulated traversals.
 """
 

@@ -10,8 +10,8 @@ missing or empty factor is null ("not annotated").
 
 Every problem is reported with the file, the line and what is wrong: a missing or unreadable
 image, a score outside 0..10 or not an integer, an unknown column, a duplicate id, malformed
-JSON. :func:`import_annotations` either fails on the first bad file state (strict) or returns
-the valid rows and the rejected ones with their reasons; nothing is dropped silently.
+JSON. :func:`import_annotations` either fails listing every bad row (strict) or returns the
+valid rows and the rejected ones with their reasons; nothing is dropped silently.
 """
 
 from __future__ import annotations

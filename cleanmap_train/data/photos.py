@@ -27,7 +27,7 @@ from .describe import describe_conditions
 from .frame import Frame, to_float, to_uint8
 from .scenes import AMBIENT
 from .schema import empty_row
-from .synth import apply_plan, encode_png, image_rng, rows_to_dataset
+from .synth import apply_plan, check_seed, encode_png, image_rng, rows_to_dataset
 
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".webp")
 #: Top-hat response (L* units, + half the yellowness b*) above which a band pixel is paint.
@@ -137,6 +137,7 @@ def degrade_photos(pairs: Sequence[PhotoPair], n_per_image: int, seed: int,
     if isinstance(n_per_image, bool) or not isinstance(n_per_image, int) or n_per_image < 1:
         raise ValueError(f"n_per_image must be a positive integer, got {n_per_image!r}")
     cycle = condition_cycle(check_conditions(conditions))
+    seed = check_seed(seed)
     rows = []
     for j, pair in enumerate(pairs):
         base = load_photo(pair, image_size)

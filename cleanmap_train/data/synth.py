@@ -14,6 +14,7 @@ whatever ``n`` is or how many processes render. Labels:
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 
 import cv2
 import datasets
@@ -40,6 +41,13 @@ def image_rng(seed: int, index: int, stream: int) -> np.random.Generator:
 def round_fraction(f: float) -> int:
     """A measured fraction in [0, 1] -> integer label 0..10 (halves round up)."""
     return int(np.clip(np.floor(SCORE_MAX * f + 0.5), 0, SCORE_MAX))
+
+
+def check_seed(seed: int) -> int:
+    """A dataset seed must be a non-negative integer (numpy seeds with it and the image index)."""
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
+    return int(seed)
 
 
 def check_image_size(image_size: int) -> int:
@@ -121,7 +129,8 @@ def generate_rows(n: int, seed: int, image_size: int = 448, conditions: Sequence
         raise ValueError(f"n must be a positive integer, got {n!r}")
     cycle = condition_cycle(check_conditions(conditions))
     size = check_image_size(image_size)
-    return _map(_synth_task, [(int(seed), i, size, cycle) for i in range(int(n))], int(num_proc))
+    seed = check_seed(seed)
+    return _map(_synth_task, [(seed, i, size, cycle) for i in range(int(n))], int(num_proc))
 
 
 def generate_dataset(n: int, seed: int, image_size: int = 448, conditions: Sequence[str] | None = None,
@@ -133,6 +142,41 @@ def generate_dataset(n: int, seed: int, image_size: int = 448, conditions: Seque
     in worker processes (same bytes as one process).
     """
     return rows_to_dataset(generate_rows(n, seed, image_size, conditions, num_proc=num_proc))
+
+
+@dataclass(frozen=True)
+class SynthConfig:
+    """What ``cleanmap data synth`` (or a recipe) generates; load from YAML with
+    :func:`cleanmap_train.config.load_config` (unknown keys and wrong types are errors).
+
+    Attributes:
+        n: number of images.
+        seed: dataset seed (same seed, same bytes).
+        image_size: square image side in pixels (>= 16).
+        conditions: conditions to generate (None: all of ``CONDITIONS``).
+        num_proc: worker processes (the output does not depend on it).
+    """
+
+    n: int
+    seed: int = 0
+    image_size: int = 448
+    conditions: tuple[str, ...] | None = None
+    num_proc: int = 1
+
+    def __post_init__(self) -> None:
+        if self.n < 1:
+            raise ValueError(f"n must be >= 1, got {self.n}")
+        check_seed(self.seed)
+        check_image_size(self.image_size)
+        if self.conditions is not None:
+            check_conditions(self.conditions)
+        if self.num_proc < 1:
+            raise ValueError(f"num_proc must be >= 1, got {self.num_proc}")
+
+
+def generate_from_config(cfg: SynthConfig) -> datasets.Dataset:
+    """:func:`generate_dataset` with the settings of ``cfg``."""
+    return generate_dataset(cfg.n, cfg.seed, cfg.image_size, cfg.conditions, num_proc=cfg.num_proc)
 
 
 def _quality_task(args) -> dict:
@@ -159,8 +203,9 @@ def sample_at_quality(quality: float, n: int, seed: int, image_size: int,
         raise ValueError(f"n must be a positive integer, got {n!r}")
     conds = check_conditions(conditions)
     size = check_image_size(image_size)
-    return rows_to_dataset([_quality_task((q, int(seed), i, size, conds)) for i in range(int(n))])
+    seed = check_seed(seed)
+    return rows_to_dataset([_quality_task((q, seed, i, size, conds)) for i in range(int(n))])
 
 
-__all__ = ["CONDITIONS", "SOURCE", "apply_plan", "generate_dataset", "generate_rows", "make_row", "render_plan",
-           "rows_to_dataset", "sample_at_quality"]
+__all__ = ["CONDITIONS", "SOURCE", "SynthConfig", "apply_plan", "generate_dataset", "generate_from_config",
+           "generate_rows", "make_row", "render_plan", "rows_to_dataset", "sample_at_quality"]

@@ -12,13 +12,12 @@ the mean CIELAB colour of the lane pixels with the mean colour of the road right
 
 ``q_t`` is 0 for a tile whose paint cannot be told from the road and 1 for full contrast, so
 S_L is the fraction of lane length still visible, weighted by how clearly. The second factor
-(contrast-to-noise ratio) discounts contrast that is no larger than the clutter around it:
-sensor noise, rain streaks, or a vehicle standing on the lane (the "lane" pixels then cross
-its body, windows and lights, which vary far more than paint does). Worn
-paint, a vehicle over the lane, snow cover, fog, blur and darkness all lower dE. The same tiles
-measure the
-fraction of lane length that an operator covered (:func:`lane_length_fraction`), which gives
-the occlusion and wear labels.
+(contrast-to-noise ratio) discounts contrast that is no larger than the variation inside the
+lane pixels themselves: sensor noise, rain streaks, or a vehicle standing on the lane (the
+"lane" pixels then cross its body, windows and lights, which vary far more than paint does).
+Worn paint, a vehicle over the lane, snow cover, fog, blur and darkness all lower dE. The same
+tiles measure the fraction of lane length that an operator covered
+(:func:`lane_length_fraction`), which gives the occlusion and wear labels.
 """
 
 from __future__ import annotations

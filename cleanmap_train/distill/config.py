@@ -21,7 +21,7 @@ class DistillSection:
     """Teacher, cache and loss settings of a distillation run.
 
     Attributes:
-        teacher: an exported scorer directory (``cleanmap export`` output, or any directory
+        teacher: (required for ``kind: distill``) an exported scorer directory (``cleanmap export`` output, or any directory
             ``Scorer.from_pretrained`` opens). Frozen and run in inference mode, once per image.
         kd_ratio: weight of the distillation term; ``1 - kd_ratio`` weighs the cross-entropy on
             the labels (rows without a label for a factor contribute no CE for it).
@@ -36,7 +36,7 @@ class DistillSection:
         teacher_dtype: dtype the teacher is run in while caching (``auto``: its own).
     """
 
-    teacher: str
+    teacher: str | None = None
     kd_ratio: float = 0.9
     temperature: float = 2.0
     cache_dir: str | None = None

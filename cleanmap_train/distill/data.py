@@ -74,16 +74,20 @@ class DistillDataset(torch.utils.data.Dataset):
     Args:
         dataset: the split (``id``, ``image`` and label columns).
         targets: the teacher's cached outputs for exactly these rows (checked by id).
+        factor_keys: the student's head order (must equal the targets' factor order).
         image_transform: the student's transform (PIL -> (3, S, S)).
         tasks: recipe tasks whose labels enter the cross-entropy.
         source: how errors name the split.
     """
 
-    def __init__(self, dataset: datasets.Dataset, targets: TeacherTargets, image_transform,
-                 tasks: tuple[str, ...], source: str):
+    def __init__(self, dataset: datasets.Dataset, targets: TeacherTargets, factor_keys: tuple[str, ...],
+                 image_transform, tasks: tuple[str, ...], source: str):
         ids = tuple(str(v) for v in dataset.select_columns(["id"])["id"])
         if ids != targets.ids:
             raise ValueError(f"{source}: teacher targets are for other rows ({len(targets.ids)} ids vs {len(ids)})")
+        if tuple(factor_keys) != targets.factor_keys:
+            raise ValueError(f"{source}: the student's heads {list(factor_keys)} are not the teacher's factors "
+                             f"{list(targets.factor_keys)} in the same order")
         self.source = source
         self.ids = ids
         self.targets = targets

@@ -31,7 +31,7 @@ from safetensors.torch import load_file, save_file
 from torch import nn
 
 from ..config import ConfigError, apply_overrides, from_dict
-from ..factors import FACTOR_KEYS, NUM_ANSWERS, VISIBILITY_KEY, resolve_factor_set
+from ..factors import NUM_ANSWERS, PROMPT_ORDER, VISIBILITY_KEY, resolve_factor_set
 from ..model.configs import VisionConfig
 from ..model.vision import ImageTransform, create_tower
 
@@ -88,9 +88,10 @@ class StudentConfig:
 
     @property
     def factor_keys(self) -> tuple[str, ...]:
-        """Head order: the factor keys in the registry's order (SPEC section 2)."""
+        """Head order: the paper's prompt order (SPEC section 3), as ``ScoringConfig.factor_keys``
+        and the teacher cache order them."""
         keys = set(resolve_factor_set(self.factors))
-        return tuple(k for k in FACTOR_KEYS if k in keys)
+        return tuple(k for k in PROMPT_ORDER if k in keys)
 
     def to_dict(self) -> dict:
         from ..config import to_dict

@@ -138,8 +138,9 @@ def build_distill_parts(recipe, accelerator) -> DistillParts:
         (Path(run.output_dir) / CACHE_INFO_NAME).write_text(json.dumps(info, indent=2) + "\n")
 
     tasks = expand_tasks(data.tasks)
-    train_set = DistillDataset(train_ds, train_targets, student.image_transform, tasks, f"{src} (train)")
-    eval_set = DistillDataset(eval_ds, eval_targets, student.image_transform, tasks, f"{src} (held-out)")
+    keys = student.factor_keys
+    train_set = DistillDataset(train_ds, train_targets, keys, student.image_transform, tasks, f"{src} (train)")
+    eval_set = DistillDataset(eval_ds, eval_targets, keys, student.image_transform, tasks, f"{src} (held-out)")
     provenance = {"teacher": str(teacher), "teacher_fingerprint": cache.fingerprint, "kd_ratio": d.kd_ratio,
                   "temperature": d.temperature, "data": src}
     model = DistillationModel(student, d.kd_ratio, d.temperature, scoring, provenance)

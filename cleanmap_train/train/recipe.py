@@ -138,11 +138,13 @@ class TrainRecipe:
     run: RunSection = field(default_factory=RunSection)
     tracking: TrackingSection = field(default_factory=TrackingSection)
     kind: Literal["mllm", "distill"] = "mllm"  # distill: a student learns an exported scorer (distill/)
-    distill: DistillSection | None = None      # teacher and loss of a kind: distill recipe
+    distill: DistillSection = field(default_factory=DistillSection)  # teacher and loss of kind: distill
 
     def __post_init__(self):
-        if (self.kind == "distill") != (self.distill is not None):
-            raise ValueError("kind: distill needs a distill: section, and only a distill recipe may have one")
+        if self.kind == "distill" and not self.distill.teacher:
+            raise ValueError("kind: distill needs distill.teacher (an exported scorer directory)")
+        if self.kind != "distill" and self.distill != DistillSection():
+            raise ValueError("the distill: section applies only to a kind: distill recipe")
 
 
 def load_recipe(path: str | Path, overrides: list[str] | None = None) -> TrainRecipe:

@@ -4,13 +4,12 @@ bad input, and real photos."""
 import cv2
 import numpy as np
 import pytest
+from conftest import TUSIMPLE_IMAGES, TUSIMPLE_MASKS, render
 
 from cleanmap_train.data.degrade import OPERATORS, apply_operator
 from cleanmap_train.data.frame import Frame
 from cleanmap_train.data.photos import PhotoPair, load_photo
 from cleanmap_train.data.visibility import measure_visibility
-
-from conftest import TUSIMPLE_IMAGES, TUSIMPLE_MASKS, render
 
 SEVERITIES = (0, 3, 6, 10)
 

@@ -3,6 +3,7 @@
 import cv2
 import numpy as np
 import pytest
+from conftest import render
 
 from cleanmap_train.data.degrade import apply_operator
 from cleanmap_train.data.visibility import (
@@ -12,8 +13,6 @@ from cleanmap_train.data.visibility import (
     measure_visibility,
     tile_size,
 )
-
-from conftest import render
 
 
 def toy(lane_value: float, road_value: float = 0.35, size: int = 96):

@@ -1,6 +1,7 @@
 """Fixtures of the distillation tests: a tiny random teacher, a small synthetic dataset, one short run.
 
-The teacher is the tiny_conv layout shrunk further (64 px, a one-layer LLaMA of width 64) and
+The teacher is the tiny_conv layout shrunk further (a half-width resnet10t at 64 px, a one-layer
+LLaMA of width 64) and
 scores the clear_day factors, so filling its cache for 40 images takes a few seconds on a CPU.
 The distillation run goes through the real entry point (``cleanmap train``) and is shared by the
 resume, export and scoring tests.

@@ -13,11 +13,12 @@ IMAGE_SIZE = 64
 TEACHER_OVERRIDES = {
     "vision.image_size": IMAGE_SIZE, "llm.config.hidden_size": 64, "llm.config.intermediate_size": 128,
     "llm.config.num_hidden_layers": 1, "llm.config.num_attention_heads": 2, "llm.config.num_key_value_heads": 2,
-    "lora.r": 8,
+    "lora.r": 8, "vision.timm_kwargs": {"channels": [16, 32, 64, 128], "stem_width": 8},
 }
-#: The short run: constant LR, no warmup, a checkpoint at step 3, held-out evaluation every step.
-RUN_ARGS = ["--max-steps", "6", "model.overrides.vision.image_size=64", "run.batch_size=10", "run.save_steps=3",
-            "run.eval_steps=1", "run.logging_steps=1", "run.progress_bar=false", "optim.lr=3e-3",
+#: The short run: a quarter-width student (CPU time), constant LR, no warmup, a checkpoint at step 3, held-out evaluation every step.
+RUN_OVERRIDES = ["model.overrides.vision.image_size=64", "model.overrides.vision.timm_kwargs.channels=[8,16,32,64]",
+                 "model.overrides.vision.timm_kwargs.stem_width=8", "run.batch_size=10", "run.save_steps=3",
+            "run.eval_steps=1", "run.logging_steps=1", "run.progress_bar=false", "optim.lr=1.0e-2",
             "optim.schedule=constant", "optim.warmup_ratio=0.0", "data.eval_fraction=0.25"]
 
 
@@ -33,12 +34,12 @@ def make_teacher(directory: Path, seed: int = 0) -> Path:
     return directory
 
 
-def train_cli(out: Path, teacher: Path, data: Path, *extra: str) -> int:
-    """``cleanmap train --config recipes/distill_student.yaml`` with the short-run arguments."""
+def train_cli(out: Path, teacher: Path, data: Path, *options: str) -> int:
+    """``cleanmap train --config recipes/distill_student.yaml`` for 6 steps with the short-run overrides."""
     from cleanmap_train.cli import main
 
     return main(["train", "--config", str(RECIPE), "--data", str(data), "--output-dir", str(out),
-                 f"distill.teacher={teacher}", *RUN_ARGS, *extra])
+                 "--max-steps", "6", *options, f"distill.teacher={teacher}", *RUN_OVERRIDES])
 
 
 def read_metrics(out: Path) -> list[dict]:

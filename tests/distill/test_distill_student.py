@@ -29,14 +29,15 @@ def student():
 
 
 def test_shipped_student_is_at_least_4x_smaller_than_the_tiny_conv_teacher():
-    from cleanmap_train.model import CleanMapModel, load_architecture
+    from cleanmap_train.model import load_architecture
+    from cleanmap_train.model.memory import memory_estimate
 
-    torch.manual_seed(0)
-    teacher = CleanMapModel.from_config(load_architecture("tiny_conv"), init="random")
+    teacher = load_architecture("tiny_conv")
+    n_t = memory_estimate(teacher).total_params  # tower + projector + LLM + LoRA, counted on the meta device
     student = CleanMapStudent.from_config(load_student_architecture("student_resnet10t_half"))
-    n_t, n_s = count_parameters(teacher), count_parameters(student)
-    assert n_s * 4 <= n_t, (n_s, n_t)
-    assert student.config.vision.image_size == teacher.config.vision.image_size == 128
+    n_s = count_parameters(student)
+    assert n_s * 4 <= n_t and 1_000_000 < n_s < 1_500_000, (n_s, n_t)
+    assert student.config.vision.image_size == teacher.vision.image_size == 128
     out = student(torch.zeros(2, 3, 128, 128))
     assert out.score_logits.shape == (2, 11, 11) and out.clear_logit.shape == (2,)
 
@@ -48,7 +49,7 @@ def test_save_and_from_pretrained_round_trip(student, tmp_path):
     assert data["model_type"] == STUDENT_MODEL_TYPE == "cleanmap_student"
     assert data["weights"]["model"] == "model.safetensors" and data["distillation"] == {"teacher": "t"}
     again = CleanMapStudent.from_pretrained(tmp_path / "s")
-    assert again.factor_keys == ("blur_day", "illumination", "occlusion", "degradation", "visibility")
+    assert again.factor_keys == ("blur_day", "illumination", "degradation", "occlusion", "visibility")
     x = torch.randn(3, 3, 64, 64, generator=torch.Generator().manual_seed(1))
     with torch.no_grad():
         a, b = student(x), again(x)

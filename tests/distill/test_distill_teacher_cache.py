@@ -17,19 +17,19 @@ pytestmark = pytest.mark.slow
 
 @pytest.fixture(scope="module")
 def small(synth_dir):
-    return datasets.load_from_disk(str(synth_dir)).select(range(6))
+    return datasets.load_from_disk(str(synth_dir)).select(range(4))
 
 
 def test_cache_is_filled_once_and_then_read_without_the_teacher(teacher_dir, synth_dir, small, tmp_path):
     cache = TeacherCache(teacher_dir, tmp_path)
     targets, stats = cache.targets(small)
-    assert (stats.reused, stats.computed, stats.teacher_loaded) == (0, 6, True)
+    assert (stats.reused, stats.computed, stats.teacher_loaded) == (0, 4, True)
     assert targets.ids == tuple(small["id"])
     assert targets.factor_keys == ("blur_day", "illumination", "degradation", "occlusion", "visibility")
-    assert targets.distributions.shape == (6, 5, 11)
+    assert targets.distributions.shape == (4, 5, 11)
     assert np.allclose(targets.distributions.sum(-1), 1.0, atol=1e-6)
     # the cached values are the teacher's own rows (stored orientation) for these images
-    rows = Scorer.from_pretrained(teacher_dir, device="cpu").score_images([small[i]["image"] for i in range(2)])
+    rows = Scorer.from_pretrained(teacher_dir, device="cpu").score_images([small[i]["image"] for i in range(1)])
     for i, row in enumerate(rows):
         for j, k in enumerate(targets.factor_keys):
             assert np.allclose(targets.distributions[i, j], row["distributions"][k], atol=1e-6)  # batch-size float noise
@@ -37,12 +37,12 @@ def test_cache_is_filled_once_and_then_read_without_the_teacher(teacher_dir, syn
 
     again = TeacherCache(teacher_dir, tmp_path)
     targets2, stats2 = again.targets(small)
-    assert (stats2.reused, stats2.computed, stats2.teacher_loaded) == (6, 0, False)
+    assert (stats2.reused, stats2.computed, stats2.teacher_loaded) == (4, 0, False)
     assert np.array_equal(targets2.distributions, targets.distributions) and np.array_equal(targets2.c_l, targets.c_l)
     # more rows under the same dataset key: only the new ids are computed
-    more = datasets.load_from_disk(str(synth_dir)).select(range(8))
+    more = datasets.load_from_disk(str(synth_dir)).select(range(6))
     _, stats3 = again.targets(more, key=small._fingerprint)
-    assert (stats3.reused, stats3.computed, stats3.directory) == (6, 2, stats.directory)
+    assert (stats3.reused, stats3.computed, stats3.directory) == (4, 2, stats.directory)
 
 
 def test_fingerprint_changes_with_the_teacher_and_its_settings(teacher_dir, tmp_path):

@@ -26,8 +26,10 @@ def test_recipe_loads_strictly():
         load_recipe(RECIPE, ["distill.kd_ratoi=0.5"])
     with pytest.raises(ConfigError, match="kd_ratio must be in"):
         load_recipe(RECIPE, ["distill.kd_ratio=1.5"])
-    with pytest.raises(ConfigError, match="kind: distill needs a distill: section"):
+    with pytest.raises(ConfigError, match="applies only to a kind: distill recipe"):
         load_recipe(RECIPE, ["kind=mllm"])
+    with pytest.raises(ConfigError, match="needs distill.teacher"):
+        load_recipe(RECIPE, ["distill.teacher=null"])
 
 
 @pytest.mark.slow
@@ -69,7 +71,7 @@ def test_kl_of_the_student_against_itself_is_zero(distill_run, synth_dir, tmp_pa
     rows = datasets.load_from_disk(str(synth_dir)).select(range(8))
     targets, stats = TeacherCache(distill_run / "final", tmp_path).targets(rows)
     assert stats.computed == 8 and targets.factor_keys == student.factor_keys
-    ds = DistillDataset(rows, targets, student.image_transform, ("lane_clarity",), "synth")
+    ds = DistillDataset(rows, targets, student.factor_keys, student.image_transform, ("lane_clarity",), "synth")
     batch = {k: torch.stack([ds[i][k] for i in range(len(ds))]) for k in ds[0]}
     with torch.no_grad():
         out = student(batch["pixel_values"])

@@ -49,3 +49,18 @@ def test_run_command_on_geojson(osm_path, tmp_path, capsys):
     assert main(["fusion", "run", "--prior", str(prior), "--local-maps", str(local), "--policy", "seq9",
                  "--out", str(out)]) == 2
     assert "unknown policy 'seq9'" in capsys.readouterr().err
+
+
+def test_run_command_with_a_lanelet2_prior(osm_path, tmp_path, capsys):
+    (area, _), = build_link_areas(osm_path, seed=1, n_link_areas=1, images_per_map=6)
+    local = tmp_path / "local.geojson"
+    local.write_text(json.dumps({"type": "FeatureCollection", "features": local_maps_to_features(area.local_maps)}))
+    out = tmp_path / "updated.geojson"
+    rc = main(["fusion", "run", "--prior", str(osm_path), "--line-types", "line_thin,line_thick,road_border,curbstone",
+               "--local-maps", str(local), "--policy", "band", "--out", str(out)])
+    assert rc == 0
+    feats = json.loads(out.read_text())["features"]
+    statuses = [f["properties"]["status"] for f in feats]
+    assert statuses.count("not in a link area") > 300  # the rest of the Karlsruhe map passes through
+    assert any(f["properties"].get("link_area") == area.id for f in feats)
+    assert "local maps selected" in capsys.readouterr().out

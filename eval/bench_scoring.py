@@ -1,0 +1,164 @@
+"""Scoring throughput: generate-and-parse vs one forward per prompt vs the prefix-cached Scorer.
+
+    python eval/bench_scoring.py                       # tiny + medium random-weight models, CPU
+    python eval/bench_scoring.py --models tiny --images 8 --repeats 5
+
+For each model (random weights: speed does not depend on training) and the same batch of real
+road photos (``fixtures/real_images``, pre-transformed to pixel values once, so decoding is not
+timed), all 12 prompts (11 factors + lane clarity) are scored three ways (issue 5 item 5):
+
+  (a) generate-and-parse, the way MiniGPT-v2 is used: per prompt, a full model call with greedy
+      decoding of up to 3 new tokens ("10" + EOS), then the number is parsed;
+  (b) one full forward per prompt reading the answer logits (Q-Align's way; first tokens only);
+  (c) this Scorer: one vision pass, one prefix pass, one packed pass for all prompts, and rows.
+
+It also times the floor of (c), its three passes measured separately (vision + prefix +
+suffix/candidate tokens), and prints a table; JSON goes to ``eval/results/bench_scoring.json``.
+Times are the median of ``--repeats`` runs after one warm-up. Numbers are from this machine and
+these random-weight models, not the paper's.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import torch
+
+REPO = Path(__file__).resolve().parents[1]
+#: Architectures timed: a shipped name plus dotted overrides (random weights).
+MODELS = {
+    "tiny": ("tiny", {}),
+    # a wider, deeper LLM and 4x the image tokens: closer to the paper's cost balance, CPU-sized
+    "medium": ("tiny", {"vision.image_size": 224, "vision.timm_kwargs": {"img_size": 224},
+                        "llm.config.hidden_size": 768, "llm.config.intermediate_size": 2048,
+                        "llm.config.num_hidden_layers": 8, "llm.config.num_attention_heads": 12,
+                        "llm.config.num_key_value_heads": 12, "llm.config.max_position_embeddings": 1024}),
+}
+
+
+def parse_args(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--models", nargs="+", default=list(MODELS), choices=list(MODELS))
+    p.add_argument("--images", type=int, default=8, help="images per batch (real photos from fixtures/)")
+    p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's)")
+    p.add_argument("--out", type=Path, default=REPO / "eval" / "results" / "bench_scoring.json")
+    return p.parse_args(argv)
+
+
+def load_images(n: int):
+    from cleanmap_train.scoring.inputs import open_inputs
+
+    inputs = open_inputs(REPO / "fixtures" / "real_images")
+    photos = [it for it in inputs if "gt_binary" not in it.id][:n]  # photos, not lane masks
+    if len(photos) < n:
+        raise SystemExit(f"only {len(photos)} photos in fixtures/real_images, asked for {n}")
+    return [inputs.load(it) for it in photos], [it.id for it in photos]
+
+
+def timed(fn, repeats: int) -> float:
+    fn()  # warm-up
+    times = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t)
+    return statistics.median(times)
+
+
+def bench_model(name: str, images, repeats: int) -> dict:
+    from cleanmap_train.factors import FACTORS, LANE_CLARITY_PROMPT, PROMPT_ORDER
+    from cleanmap_train.model import CleanMapModel, load_architecture
+    from cleanmap_train.scoring import Scorer, ScoringConfig
+    from cleanmap_train.scoring.baselines import first_token_logits, generate_and_parse
+
+    arch, overrides = MODELS[name]
+    torch.manual_seed(0)
+    model = CleanMapModel.from_config(load_architecture(arch, overrides=overrides or None), init="random").eval()
+    scorer = Scorer(model, ScoringConfig(batch_size=len(images), device="cpu"))
+    px = scorer.pixel_values(images)
+    prompts = [FACTORS[k].prompt for k in PROMPT_ORDER] + [LANE_CLARITY_PROMPT]
+    n = len(images)
+    parsed = []
+
+    def generate():
+        parsed.clear()
+        for q in prompts:
+            parsed.extend(generate_and_parse(model, px, q, max_new_tokens=3))
+
+    def forward_per_prompt():
+        for q in prompts:
+            first_token_logits(model, px, q)
+
+    def ours():
+        scorer.score_pixel_values(px)
+
+    t = {"a_generate_and_parse": timed(generate, repeats), "b_forward_per_prompt": timed(forward_per_prompt, repeats),
+         "c_scorer": timed(ours, repeats)}
+    with torch.inference_mode():
+        embeds = scorer.vision_pass(px)
+        floor = {"vision_pass": timed(lambda: scorer.vision_pass(px), repeats),
+                 "prefix_pass": timed(lambda: scorer.prefix_pass(embeds), repeats)}
+        floor["suffix_pass"] = timed(lambda: scorer.packed_pass(scorer.prefix_pass(embeds), n), repeats) - floor["prefix_pass"]
+    floor_total = sum(floor.values())
+    return {
+        "model": name, "architecture": arch, "overrides": overrides,
+        "parameters_m": round(sum(p.numel() for p in model.parameters()) / 1e6, 2),
+        "image_tokens": model.num_image_tokens, "prefix_tokens": len(scorer.prefix_ids) + model.num_image_tokens,
+        "packed_tokens": scorer.packed.length, "prompts": len(prompts), "images": n,
+        "seconds": t, "images_per_s": {k: n / v for k, v in t.items()},
+        "floor_seconds": {**floor, "total": floor_total},
+        "ratios": {"c_vs_a_speedup": t["a_generate_and_parse"] / t["c_scorer"],
+                   "c_vs_b_speedup": t["b_forward_per_prompt"] / t["c_scorer"],
+                   "c_over_floor": t["c_scorer"] / floor_total},
+        "generate_parse_rate": sum(v is not None for v in parsed) / max(len(parsed), 1),
+    }
+
+
+def table(results: list[dict]) -> str:
+    lines = ["| model | params (M) | (a) generate img/s | (b) fwd/prompt img/s | (c) scorer img/s | c vs a | c vs b | "
+             "floor img/s | c / floor |", "|---|---|---|---|---|---|---|---|---|"]
+    for r in results:
+        ips, ra = r["images_per_s"], r["ratios"]
+        lines.append(f"| {r['model']} | {r['parameters_m']} | {ips['a_generate_and_parse']:.2f} | "
+                     f"{ips['b_forward_per_prompt']:.2f} | {ips['c_scorer']:.2f} | {ra['c_vs_a_speedup']:.1f}x | "
+                     f"{ra['c_vs_b_speedup']:.1f}x | {r['images'] / r['floor_seconds']['total']:.2f} | "
+                     f"{ra['c_over_floor']:.2f} |")
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    images, ids = load_images(args.images)
+    results = [bench_model(m, images, args.repeats) for m in args.models]
+    report = {
+        "data": f"{len(images)} real road photos from fixtures/real_images: {ids}",
+        "note": "random-weight models; CPU timings of this machine, not the paper's",
+        "machine": {"platform": platform.platform(), "processor": platform.processor(),
+                    "torch": torch.__version__, "threads": torch.get_num_threads()},
+        "repeats": args.repeats, "results": results,
+    }
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(report, indent=2) + "\n")
+    print(f"data: {report['data']}\n{report['note']}; torch threads {torch.get_num_threads()}\n")
+    print(table(results))
+    for r in results:
+        f = r["floor_seconds"]
+        print(f"\n{r['model']}: floor = vision {f['vision_pass']:.3f} s + prefix {f['prefix_pass']:.3f} s + "
+              f"suffix/candidates {f['suffix_pass']:.3f} s = {f['total']:.3f} s per batch of {r['images']}; "
+              f"(c) takes {r['seconds']['c_scorer']:.3f} s ({r['ratios']['c_over_floor']:.2f}x the floor); "
+              f"(a) parsed a number in {100 * r['generate_parse_rate']:.0f}% of answers (random weights)")
+    print(f"\nwrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
