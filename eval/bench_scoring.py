@@ -14,8 +14,10 @@ timed), all 12 prompts (11 factors + lane clarity) are scored three ways (issue 
 
 It also times the floor of (c), its three passes measured separately (vision + prefix +
 suffix/candidate tokens), and prints a table; JSON goes to ``eval/results/bench_scoring.json``.
-Times are the median of ``--repeats`` runs after one warm-up. Numbers are from this machine and
-these random-weight models, not the paper's.
+Times are the median of ``--repeats`` runs after one warm-up, by default in CPU seconds of this
+process on one torch thread (``--clock cpu``): on a machine shared with other jobs that is the
+compute cost, where elapsed time mostly measures the neighbours (``--clock wall`` for elapsed).
+Numbers are from this machine and these random-weight models, not the paper's.
 """
 
 from __future__ import annotations
@@ -47,7 +49,10 @@ def parse_args(argv=None):
     p.add_argument("--models", nargs="+", default=list(MODELS), choices=list(MODELS))
     p.add_argument("--images", type=int, default=8, help="images per batch (real photos from fixtures/)")
     p.add_argument("--repeats", type=int, default=3)
-    p.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's)")
+    p.add_argument("--threads", type=int, default=1,
+                   help="torch CPU threads (default 1: with --clock cpu, CPU seconds = compute time)")
+    p.add_argument("--clock", choices=tuple(CLOCKS), default="cpu",
+                   help="cpu: this process's CPU seconds (robust on a shared machine); wall: elapsed seconds")
     p.add_argument("--out", type=Path, default=REPO / "eval" / "results" / "bench_scoring.json")
     return p.parse_args(argv)
 
@@ -56,19 +61,25 @@ def load_images(n: int):
     from cleanmap_train.scoring.inputs import open_inputs
 
     inputs = open_inputs(REPO / "fixtures" / "real_images")
-    photos = [it for it in inputs if "gt_binary" not in it.id][:n]  # photos, not lane masks
+    photos = [it for it in inputs if "gt_binary" not in it.id and "mask" not in it.id][:n]  # photos, not masks
     if len(photos) < n:
         raise SystemExit(f"only {len(photos)} photos in fixtures/real_images, asked for {n}")
     return [inputs.load(it) for it in photos], [it.id for it in photos]
 
 
+CLOCKS = {"cpu": time.process_time, "wall": time.perf_counter}
+CLOCK = "cpu"
+
+
 def timed(fn, repeats: int) -> float:
-    fn()  # warm-up
+    """Median seconds of ``fn`` over ``repeats`` runs after one warm-up, on the chosen clock."""
+    clock = CLOCKS[CLOCK]
+    fn()
     times = []
     for _ in range(repeats):
-        t = time.perf_counter()
+        t = clock()
         fn()
-        times.append(time.perf_counter() - t)
+        times.append(clock() - t)
     return statistics.median(times)
 
 
@@ -134,21 +145,24 @@ def table(results: list[dict]) -> str:
 
 
 def main(argv=None) -> int:
+    global CLOCK
     args = parse_args(argv)
-    if args.threads:
-        torch.set_num_threads(args.threads)
+    CLOCK = args.clock
+    torch.set_num_threads(args.threads)
     images, ids = load_images(args.images)
     results = [bench_model(m, images, args.repeats) for m in args.models]
     report = {
         "data": f"{len(images)} real road photos from fixtures/real_images: {ids}",
-        "note": "random-weight models; CPU timings of this machine, not the paper's",
+        "note": f"random-weight models; {args.clock} seconds on this machine ({torch.get_num_threads()} torch "
+                "thread(s)), not the paper's",
+        "clock": args.clock,
         "machine": {"platform": platform.platform(), "processor": platform.processor(),
                     "torch": torch.__version__, "threads": torch.get_num_threads()},
         "repeats": args.repeats, "results": results,
     }
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(report, indent=2) + "\n")
-    print(f"data: {report['data']}\n{report['note']}; torch threads {torch.get_num_threads()}\n")
+    print(f"data: {report['data']}\n{report['note']}\n")
     print(table(results))
     for r in results:
         f = r["floor_seconds"]

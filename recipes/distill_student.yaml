@@ -69,6 +69,7 @@ run:
   save_steps: 500                  # checkpoint-N every 500 steps (resume reuses the teacher cache)
   save_total_limit: 2              # keep the newest 2 checkpoints
   progress_bar: true               # tqdm on the main process
+  cpu_threads: null                # torch intra-op threads on a CPU (null: torch's default; 1 on shared cores)
 
 tracking:
   report_to: []                    # [wandb] or [tensorboard] to log there too (metrics.jsonl always)

@@ -90,7 +90,6 @@ def register(sub) -> None:
                    help="severities of the columns (default 0 2 4 6 8 10)")
     c.add_argument("--per-condition", type=_positive, default=8, help="with --dataset: images per condition")
     c.set_defaults(func=run_contact_sheet)
-    p.set_defaults(func=lambda args: p.print_help() or 2)
 
 
 # --------------------------------------------------------------------------- helpers

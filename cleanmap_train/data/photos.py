@@ -34,6 +34,10 @@ IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".webp")
 PAINT_THRESHOLD = 20.0
 #: Paint components smaller than this many pixels are dropped (texture speckle).
 MIN_PAINT_PIXELS = 20
+#: A "lane mask" marking more than this fraction of the image is rejected (not a lane mask).
+MAX_MASK_FRACTION = 0.25
+#: After resizing, a pixel is paint when at least this fraction of it was paint.
+RESIZED_PAINT_COVERAGE = 0.3
 
 
 class PhotoError(ValueError):
@@ -93,7 +97,8 @@ def paint_mask(image: np.ndarray, lane_mask: np.ndarray) -> np.ndarray:
 def load_photo(pair: PhotoPair, image_size: int | None = None) -> Frame:
     """Read a photo and its lane mask (any non-zero pixel is lane) -> Frame with the paint mask.
 
-    ``image_size`` resizes both to a square of that side first (the model's input shape).
+    The paint mask is found at the photo's resolution; ``image_size`` then resizes the photo
+    and the paint mask to a square of that side (the model's input shape).
     """
     image = _read(pair.image, "RGB")
     mask = _read(pair.mask, "L") > 0
@@ -102,12 +107,18 @@ def load_photo(pair: PhotoPair, image_size: int | None = None) -> Frame:
                          f"{image.shape[1::-1]}")
     if not mask.any():
         raise PhotoError(f"{pair.mask}: the lane mask is empty")
-    if image_size is not None:
-        image = cv2.resize(image, (image_size, image_size), interpolation=cv2.INTER_AREA)
-        mask = cv2.resize(mask.astype(np.uint8), (image_size, image_size), interpolation=cv2.INTER_NEAREST) > 0
-    paint = paint_mask(image, mask)
+    if mask.mean() > MAX_MASK_FRACTION:
+        raise PhotoError(f"{pair.mask}: marks {100 * mask.mean():.0f}% of the image as lane; "
+                         "a lane mask should be non-zero only on the lane lines")
+    paint = paint_mask(image, mask)  # at the photo's own resolution, where thin paint is resolved
     if paint.sum() < MIN_PAINT_PIXELS:
         raise PhotoError(f"{pair.image}: no lane paint found inside the mask {pair.mask.name}")
+    if image_size is not None:
+        image = cv2.resize(image, (image_size, image_size), interpolation=cv2.INTER_AREA)
+        cover = cv2.resize(paint.astype(np.float32), (image_size, image_size), interpolation=cv2.INTER_AREA)
+        paint = cover >= RESIZED_PAINT_COVERAGE
+        if not paint.any():
+            raise PhotoError(f"{pair.image}: the lane paint vanishes at {image_size}x{image_size}; use a larger size")
     return Frame(image=image, lane_mask=paint)
 
 

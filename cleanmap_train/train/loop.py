@@ -85,6 +85,8 @@ class _Run:
         if recipe.data.path is None:
             raise ValueError("data.path is not set: give --data DIR (a datasets save_to_disk directory)")
         run = recipe.run
+        if run.cpu_threads is not None:
+            torch.set_num_threads(run.cpu_threads)
         self.accelerator = Accelerator(
             gradient_accumulation_steps=run.gradient_accumulation_steps,
             mixed_precision=resolve_mixed_precision(run.mixed_precision),

@@ -107,12 +107,13 @@ class RunSection:
     save_steps: int | None = None        # None: no intermediate checkpoints
     save_total_limit: int | None = 2     # keep the newest N checkpoints (None: all)
     progress_bar: bool = True
+    cpu_threads: int | None = None       # torch intra-op threads (None: torch's default)
 
     def __post_init__(self):
         for name in ("num_epochs", "batch_size", "eval_batch_size", "gradient_accumulation_steps", "logging_steps"):
             if getattr(self, name) < 1:
                 raise ValueError(f"run.{name} must be >= 1, got {getattr(self, name)}")
-        for name in ("max_steps", "eval_steps", "save_steps", "save_total_limit"):
+        for name in ("max_steps", "eval_steps", "save_steps", "save_total_limit", "cpu_threads"):
             v = getattr(self, name)
             if v is not None and v < 1:
                 raise ValueError(f"run.{name} must be >= 1 or null, got {v}")

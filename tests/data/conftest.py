@@ -1,25 +1,14 @@
-"""Shared fixtures of the data tests: rendered frames, a small synthetic dataset, real fixtures."""
+"""Shared fixtures of the data tests: a rendered frame and a small synthetic dataset."""
 
 import os
-from pathlib import Path
 
-import numpy as np
 import pytest
 
 os.environ.setdefault("WANDB_MODE", "offline")
 
-from cleanmap_train.data.scenes import render_scene, sample_scene  # noqa: E402
+from data_helpers import render  # noqa: E402
+
 from cleanmap_train.data.synth import generate_dataset  # noqa: E402
-
-REPO = Path(__file__).resolve().parents[2]
-REAL = REPO / "fixtures" / "real_images"
-TUSIMPLE_IMAGES = REAL / "tusimple_lanenet" / "image"
-TUSIMPLE_MASKS = REAL / "tusimple_lanenet" / "gt_binary_image"
-
-
-def render(seed: int, lighting: str = "day", size: int = 96):
-    rng = np.random.default_rng([seed, 0, 0])
-    return render_scene(sample_scene(rng, lighting), size, rng)
 
 
 @pytest.fixture(scope="session")
@@ -30,5 +19,5 @@ def day_frame():
 
 @pytest.fixture(scope="session")
 def small_ds():
-    """16 synthetic rows at 64 px, seed 5 (every condition twice, clear_day more often)."""
+    """16 synthetic rows at 64 px, seed 5 (every condition, clear_day three times as often)."""
     return generate_dataset(16, 5, 64)

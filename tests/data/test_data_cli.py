@@ -5,7 +5,7 @@ import shutil
 import datasets
 import pytest
 import yaml
-from conftest import REPO, TUSIMPLE_IMAGES, TUSIMPLE_MASKS
+from data_helpers import REPO, TUSIMPLE_IMAGES, TUSIMPLE_MASKS
 from PIL import Image
 
 from cleanmap_train.cli import main
@@ -77,6 +77,10 @@ def test_degrade_real_photos_and_validate(tmp_path, capsys):
     assert main(["data", "degrade", "--images", str(images), "--masks", str(masks), "--out", str(tmp_path / "x"),
                  "--n-per-image", "1", "--seed", "0"]) == 2
     assert "no mask for image(s) 0003.jpg" in capsys.readouterr().err
+    assert main(["data", "degrade", "--images", str(images), "--masks", str(images), "--out", str(tmp_path / "x"),
+                 "--n-per-image", "1", "--seed", "0"]) == 2  # the photos themselves are no lane masks
+    assert "marks 100% of the image as lane" in capsys.readouterr().err
+    assert not (tmp_path / "x").exists()
 
 
 def test_validate_reports_bad_datasets(tmp_path, small_ds, capsys):

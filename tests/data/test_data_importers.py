@@ -5,7 +5,7 @@ import json
 import datasets
 import numpy as np
 import pytest
-from conftest import REAL, REPO
+from data_helpers import REAL, REPO
 from PIL import Image
 
 from cleanmap_train.cli import main

@@ -4,7 +4,7 @@ bad input, and real photos."""
 import cv2
 import numpy as np
 import pytest
-from conftest import TUSIMPLE_IMAGES, TUSIMPLE_MASKS, render
+from data_helpers import TUSIMPLE_IMAGES, TUSIMPLE_MASKS, render
 
 from cleanmap_train.data.degrade import OPERATORS, apply_operator
 from cleanmap_train.data.frame import Frame

@@ -3,7 +3,7 @@
 import cv2
 import numpy as np
 import pytest
-from conftest import render
+from data_helpers import render
 
 from cleanmap_train.data.degrade import apply_operator
 from cleanmap_train.data.visibility import (

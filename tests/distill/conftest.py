@@ -13,9 +13,12 @@ import os
 from pathlib import Path
 
 import pytest
+import torch
 
 os.environ.setdefault("WANDB_MODE", "offline")
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
+# one intra-op thread: OpenMP spin-waiting makes 2 threads on 2 shared cores many times slower
+torch.set_num_threads(1)
 
 from distill_helpers import IMAGE_SIZE, make_teacher, train_cli  # noqa: E402
 

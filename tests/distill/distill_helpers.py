@@ -18,7 +18,7 @@ TEACHER_OVERRIDES = {
 #: The short run: a quarter-width student (CPU time), constant LR, no warmup, a checkpoint at step 3, held-out evaluation every step.
 RUN_OVERRIDES = ["model.overrides.vision.image_size=64", "model.overrides.vision.timm_kwargs.channels=[8,16,32,64]",
                  "model.overrides.vision.timm_kwargs.stem_width=8", "run.batch_size=10", "run.save_steps=3",
-            "run.eval_steps=1", "run.logging_steps=1", "run.progress_bar=false", "optim.lr=1.0e-2",
+            "run.eval_steps=1", "run.logging_steps=1", "run.progress_bar=false", "run.cpu_threads=1", "optim.lr=1.0e-2",
             "optim.schedule=constant", "optim.warmup_ratio=0.0", "data.eval_fraction=0.25"]
 
 

@@ -9,13 +9,12 @@ import datasets
 import numpy as np
 import pytest
 import torch
+from distill_helpers import RECIPE, read_metrics, train_cli
 
 from cleanmap_train.config import ConfigError
 from cleanmap_train.distill import CleanMapStudent, TeacherCache, distillation_loss, kd_kl
 from cleanmap_train.distill.data import DistillDataset
 from cleanmap_train.train import load_recipe
-
-from distill_helpers import RECIPE, read_metrics, train_cli
 
 
 def test_recipe_loads_strictly():
@@ -37,7 +36,8 @@ def test_student_moves_toward_the_teacher(distill_run):
     evals = [m for m in read_metrics(distill_run) if "eval_kl" in m]
     assert [m["step"] for m in evals] == [1, 2, 3, 4, 5, 6]
     kl = [m["eval_kl"] for m in evals]
-    assert kl[-1] < 0.7 * kl[0], kl  # held-out KL(teacher || student) falls
+    # held-out KL(teacher || student) falls at every step, to well below where it started
+    assert all(b < a for a, b in zip(kl, kl[1:], strict=False)) and kl[-1] < 0.7 * kl[0], kl
     assert all(np.isfinite(kl)) and all(m["eval_mae"] > 0 for m in evals)
     info = json.loads((distill_run / "teacher_cache.json").read_text())
     # 30 train + 10 held-out images, each run through the teacher once (6 steps = 2 epochs)

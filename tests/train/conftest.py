@@ -31,7 +31,9 @@ def _tiny_recipe(output_dir, dataset_dir, **run) -> TrainRecipe:
                  "eval_max_rows": 3},
         "optim": {"lr": 3e-3, "weight_decay": 0.01, "warmup_ratio": 0.1},
         "run": {"output_dir": str(output_dir), "seed": 7, "batch_size": 8, "mixed_precision": "no",
-                "logging_steps": 2, "progress_bar": False, "eval_batch_size": 8, **run},
+                "logging_steps": 2, "progress_bar": False, "eval_batch_size": 8,
+                # one thread: OpenMP spin-waiting makes 2 threads on 2 shared cores many times slower
+                "cpu_threads": 1, **run},
     }
     return from_dict(TrainRecipe, data)
 

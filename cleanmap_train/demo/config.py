@@ -1,0 +1,157 @@
+"""The demo's settings: how big each stage of the end-to-end run is (the whole method, SPEC 2-8).
+
+:class:`DemoConfig` is one typed config (strict: :func:`cleanmap_train.config.from_dict`), so
+``cleanmap demo`` takes dotted ``key=value`` overrides (``data.n_train=40``) and an optional YAML.
+The defaults are sized for ``make demo`` on two CPU cores: about 2 minutes of data generation,
+the training time of ``recipes/tiny_cpu.yaml`` (about 8 minutes), a few minutes of scoring,
+alignment and fusion. Relative paths resolve against the working directory first, then against
+the repository root (the folder that holds ``recipes/`` and ``fixtures/``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from ..config import ConfigError, apply_overrides, from_dict, load_yaml, to_dict
+
+#: The repository root of an editable install (cleanmap_train/demo/config.py -> ../../).
+REPO_ROOT = Path(__file__).resolve().parents[2]
+
+
+@dataclass
+class DataSettings:
+    """The synthetic training set and the held-out set (different seeds, same image size)."""
+
+    n_train: int = 2000                  # training images (each gives one example per recipe task)
+    train_seed: int = 0                  # generator seed of the training set
+    n_heldout: int = 300                 # held-out images: the alignment report's data
+    heldout_seed: int = 1                # a different seed: no held-out image is a training image
+    image_size: int | None = None        # None: the recipe architecture's input size (vision.image_size)
+    num_proc: int = 2                    # worker processes that render (same bytes as one process)
+
+    def __post_init__(self):
+        for name in ("n_train", "n_heldout", "num_proc"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"data.{name} must be >= 1, got {getattr(self, name)}")
+        if self.train_seed == self.heldout_seed:
+            raise ValueError(f"data.heldout_seed must differ from data.train_seed ({self.train_seed})")
+        if self.image_size is not None and self.image_size < 16:
+            raise ValueError(f"data.image_size must be >= 16 or null, got {self.image_size}")
+
+
+@dataclass
+class TrainSettings:
+    """The training recipe the demo runs (``cleanmap train --config RECIPE`` semantics)."""
+
+    recipe: str = "recipes/tiny_cpu.yaml"  # recipe YAML; data.path and run.output_dir are set by the demo
+    overrides: list[str] = field(default_factory=list)  # dotted recipe overrides, e.g. ["run.max_steps=3"]
+
+
+@dataclass
+class ScoreSettings:
+    """How the exported scorer is run on the held-out set, the real photos and the fusion images."""
+
+    batch_size: int = 32                 # images per forward pass
+    variant: str = "paper"               # DPCS/GCS formula: paper (|S_L - P|) or clamped (ours)
+
+    def __post_init__(self):
+        if self.batch_size < 1:
+            raise ValueError(f"score.batch_size must be >= 1, got {self.batch_size}")
+        if self.variant not in ("paper", "clamped"):
+            raise ValueError(f"score.variant must be paper or clamped, got {self.variant!r}")
+
+
+@dataclass
+class RealPhotoSettings:
+    """Real photos scored as they are, and heavily degraded versions of the highway photos."""
+
+    root: str = "fixtures/real_images"   # the repository's real fixtures (see data_cards/real_fixtures.md)
+    photos: list[str] = field(default_factory=lambda: [  # globs under root: photos only, no masks
+        "udacity_highway/*.jpg", "tusimple_lanenet/image/*.jpg", "culane_sample/*_image.jpg"])
+    highway: list[str] = field(default_factory=lambda: [  # the highway photos that get degraded copies
+        "udacity_highway/*.jpg", "tusimple_lanenet/image/*.jpg"])
+    degradations: dict[str, dict[str, int]] = field(default_factory=lambda: {  # name -> {operator: severity}
+        "fog": {"fog": 9}, "blur": {"blur_day": 9}, "night": {"night": 9}, "rain": {"rain": 9}})
+    max_side: int = 640                  # photos are resized to this longest side before degrading
+    seed: int = 0                        # seed of the operators' random draws
+
+    def __post_init__(self):
+        if not self.photos or not self.highway:
+            raise ValueError("real.photos and real.highway must list at least one glob each")
+        if not self.degradations:
+            raise ValueError("real.degradations must name at least one degradation")
+        for name, steps in self.degradations.items():
+            if not steps:
+                raise ValueError(f"real.degradations.{name}: give at least one operator: severity")
+            for op, sev in steps.items():
+                if not 0 <= sev <= 10:
+                    raise ValueError(f"real.degradations.{name}.{op}: severity {sev} outside 0..10")
+        if self.max_side < 32:
+            raise ValueError(f"real.max_side must be >= 32, got {self.max_side}")
+
+
+@dataclass
+class AlignmentSettings:
+    """The alignment report on the held-out set (oracle labels stand in for human ratings)."""
+
+    bootstrap_resamples: int = 1000      # paired bootstrap of SRCC and MAE
+    seed: int = 0                        # bootstrap seed
+
+    def __post_init__(self):
+        if self.bootstrap_resamples < 1:
+            raise ValueError(f"alignment.bootstrap_resamples must be >= 1, got {self.bootstrap_resamples}")
+
+
+@dataclass
+class FusionSettings:
+    """The fusion reproduction on the Lanelet2 fixture map with the trained scorer's confidences."""
+
+    map: str = "fixtures/real_maps/lanelet2_karlsruhe/mapping_example.osm"
+    seed: int = 0                        # seed of link-area choice, prior changes and simulated maps
+    n_link_areas: int = 6                # as the paper
+    maps_per_area: int = 5               # local maps (traversals) per link area
+    images_per_map: int = 10             # images per traversal, each rendered and scored by the model
+    workers: int = 1                     # processes that fuse link areas (confidences are drawn first)
+    reference: bool = True               # also run the idealised SimulatedConfidence for comparison
+
+    def __post_init__(self):
+        for name in ("n_link_areas", "maps_per_area", "images_per_map", "workers"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"fusion.{name} must be >= 1, got {getattr(self, name)}")
+
+
+@dataclass
+class DemoConfig:
+    """The whole demo run (see the module docstring)."""
+
+    data: DataSettings = field(default_factory=DataSettings)
+    train: TrainSettings = field(default_factory=TrainSettings)
+    score: ScoreSettings = field(default_factory=ScoreSettings)
+    real: RealPhotoSettings = field(default_factory=RealPhotoSettings)
+    alignment: AlignmentSettings = field(default_factory=AlignmentSettings)
+    fusion: FusionSettings = field(default_factory=FusionSettings)
+
+
+def load_demo_config(path: str | Path | None = None, overrides: list[str] | None = None) -> DemoConfig:
+    """Defaults, updated by a YAML file (optional) and dotted ``key=value`` overrides (strict)."""
+    data = load_yaml(path) if path is not None else {}
+    return from_dict(DemoConfig, apply_overrides(data, overrides or []), source=str(path or "demo settings"))
+
+
+def resolve_path(path: str | Path) -> Path:
+    """A config path: as given if it exists (relative to the working directory), else under the
+    repository root; raises ``ConfigError`` naming both places when it is in neither."""
+    p = Path(path)
+    if p.exists() or p.is_absolute():
+        return p
+    q = REPO_ROOT / p
+    if q.exists():
+        return q
+    raise ConfigError(f"{p}: not found (looked in {Path.cwd()} and {REPO_ROOT})")
+
+
+def section_dict(config: DemoConfig, *names: str) -> dict:
+    """The plain-data form of some sections (what a stage records to know whether to rerun)."""
+    full = to_dict(config)
+    return {n: full[n] for n in names}

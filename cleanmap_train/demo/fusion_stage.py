@@ -1,0 +1,145 @@
+"""The demo's fusion stage: the paper's AME protocol with the trained scorer's confidences (SPEC 8).
+
+:func:`cleanmap_train.fusion.reproduce` runs on the Lanelet2 fixture map three times over the
+same simulated traversals (same seed, same lane geometry; see :mod:`.confidence_source`):
+
+* ``fusion/model/``: each image rendered at its quality level and scored by the trained model;
+* ``fusion/oracle_labels/``: the same rendered images' label-derived DPCS (a perfect scorer of
+  the generator's labels);
+* ``fusion/simulated/`` (``fusion.reference``): the simulator's idealised default,
+  ``clip(10 * image quality + N(0, 0.5))``.
+
+It writes ``fusion/traversals.jsonl`` (per traversal: qualities, conditions, model and oracle
+DPCS per image), ``fusion/compare.md`` / ``compare.json`` and ``fusion/traversal_examples.png``.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+
+from ..paper_reference import FUSION_AME_MEAN
+from .confidence_source import ModelConfidence
+from .config import resolve_path
+from .runner import StageContext
+from .stages import open_scorer, recipe_image_size
+
+SOURCES = ("model", "oracle_labels", "simulated")
+SOURCE_WORDS = {
+    "model": "trained model's DPCS of images rendered at each image's quality",
+    "oracle_labels": "DPCS of the same rendered images' generator labels",
+    "simulated": "simulator default: clip(10 x image quality + N(0, 0.5))",
+}
+
+
+def _srcc(a, b) -> float | None:
+    from ..evaluation import metrics as M
+
+    try:
+        return float(M.srcc(np.asarray(a, np.float64), np.asarray(b, np.float64)))
+    except M.UndefinedMetric:
+        return None
+
+
+def scorer_agreement(records) -> dict:
+    """How the model's confidences on the fusion images relate to the oracle and to quality."""
+    model = np.concatenate([r.model_dpcs for r in records])
+    oracle = np.concatenate([r.oracle_dpcs for r in records])
+    quality = np.concatenate([r.image_qualities for r in records])
+    map_model = [float(np.mean(np.clip(r.model_dpcs, 0, 10))) for r in records]
+    map_quality = [r.quality for r in records]
+    return {"n_images": int(model.size), "n_maps": len(records),
+            "clipped": int(sum(r.clipped for r in records)),
+            "image_srcc_model_vs_oracle": _srcc(model, oracle),
+            "image_srcc_model_vs_quality": _srcc(model, quality),
+            "image_srcc_oracle_vs_quality": _srcc(oracle, quality),
+            "map_srcc_model_vs_quality": _srcc(map_model, map_quality),
+            "mean_model_dpcs": float(model.mean()), "mean_oracle_dpcs": float(oracle.mean())}
+
+
+def compare_markdown(tables: dict[str, dict], agreement: dict) -> str:
+    def f(v, d=3):
+        return "-" if v is None else f"{v:.{d}f}"
+
+    pols = tables["model"]["policies"]
+    lines = ["# Fusion AME by confidence source", "",
+             f"**Data:** {tables['model']['data']}. Per-image confidences from the source named in each row; "
+             "the simulated traversals (lane geometry, pose errors) are the same in every row.", "",
+             "Mean AME over the link areas (m, lower is better):", "",
+             "| confidence source | " + " | ".join(pols) + " |", "|---|" + "---|" * len(pols)]
+    for name, t in tables.items():
+        lines.append(f"| {name}: {SOURCE_WORDS[name]} | " + " | ".join(f(t['mean']['ame'].get(p)) for p in pols) + " |")
+    lines.append("| paper (their data, not ours) | " + " | ".join(f(FUSION_AME_MEAN.get(p), 2) for p in pols) + " |")
+    lines += ["", "Mean coverage (share of ground-truth length within 0.5 m of the fused map):", "",
+              "| confidence source | " + " | ".join(pols) + " |", "|---|" + "---|" * len(pols)]
+    for name, t in tables.items():
+        lines.append(f"| {name} | " + " | ".join(f(t['mean']['coverage'].get(p), 2) for p in pols) + " |")
+    a = agreement
+    lines += ["", f"The model scored {a['n_images']} rendered images of {a['n_maps']} traversals "
+              f"({a['clipped']} DPCS values clipped to [0, 10]). Spearman correlations: model vs oracle DPCS per "
+              f"image {f(a['image_srcc_model_vs_oracle'])}; model vs image quality {f(a['image_srcc_model_vs_quality'])} "
+              f"(oracle vs quality {f(a['image_srcc_oracle_vs_quality'])}); local-map confidence (mean of its "
+              f"images) vs traversal quality {f(a['map_srcc_model_vs_quality'])}.", "",
+              "Per link area tables: `model/table.md`, `oracle_labels/table.md`"
+              + (", `simulated/table.md`" if "simulated" in tables else "") + "; figures `model/ame.png`, "
+              "`model/link_area.png`, `traversal_examples.png`.", ""]
+    return "\n".join(lines)
+
+
+def plot_traversal_examples(examples, path) -> None:
+    """One image per traversal with its quality level and the model's confidence."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    examples = sorted(examples, key=lambda e: e[1])
+    fig, axes = plt.subplots(1, len(examples), figsize=(2.2 * len(examples), 2.5), squeeze=False)
+    for ax, (mid, q, image, c) in zip(axes[0], examples, strict=True):
+        ax.imshow(image)
+        ax.set_xticks([])
+        ax.set_yticks([])
+        ax.set_title(f"{mid.split('/')[-1]}: quality {q:.2f}\nmodel DPCS {c:.1f}", fontsize=7)
+    fig.suptitle("Fusion traversals: first image of each, rendered at its quality (synthetic)", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def stage_fusion(ctx: StageContext) -> dict:
+    """Run the AME protocol with model, oracle and (optionally) simulated confidences."""
+    from ..fusion import reproduce
+
+    s = ctx.config.fusion
+    map_path = resolve_path(s.map)
+    source = ModelConfidence(open_scorer(ctx), recipe_image_size(ctx.config), keep_examples=s.maps_per_area)
+    kwargs = {"seed": s.seed, "n_link_areas": s.n_link_areas, "maps_per_area": s.maps_per_area,
+              "images_per_map": s.images_per_map, "workers": s.workers}
+    n_img = s.n_link_areas * s.maps_per_area * s.images_per_map
+    ctx.say(f"rendering and scoring up to {n_img} images ({s.n_link_areas} link areas x {s.maps_per_area} "
+            f"traversals x {s.images_per_map} images), then ICP + DBSCAN for every policy")
+    tables = {"model": reproduce(map_path, ctx.path("fusion", "model"), confidence_source=source, **kwargs)}
+    with ctx.path("fusion", "traversals.jsonl").open("w") as fh:
+        for r in source.records:
+            fh.write(json.dumps(r.to_json()) + "\n")
+    tables["oracle_labels"] = reproduce(map_path, ctx.path("fusion", "oracle_labels"),
+                                        confidence_source=source.oracle_source(), **kwargs)
+    if s.reference:
+        tables["simulated"] = reproduce(map_path, ctx.path("fusion", "simulated"), **kwargs)
+    agreement = scorer_agreement(source.records)
+    summary = {"data": tables["model"]["data"], "policies": tables["model"]["policies"],
+               "mean_ame": {k: t["mean"]["ame"] for k, t in tables.items()},
+               "mean_coverage": {k: t["mean"]["coverage"] for k, t in tables.items()},
+               "per_area_ame": {r["link_area"]: r["ame"] for r in tables["model"]["rows"]},
+               "map_confidences": {r["link_area"]: r["map_confidences"] for r in tables["model"]["rows"]},
+               "agreement": agreement, "n_link_areas": tables["model"]["n_link_areas"]}
+    ctx.path("fusion", "compare.json").write_text(json.dumps(summary, indent=2) + "\n")
+    ctx.path("fusion", "compare.md").write_text(compare_markdown(tables, agreement))
+    if source.examples:
+        plot_traversal_examples(source.examples, ctx.path("fusion", "traversal_examples.png"))
+    m = summary["mean_ame"]["model"]
+    ctx.say("mean AME with model confidences (m): " + "  ".join(f"{p}={m[p]:.3f}" for p in summary["policies"]
+                                                             if m.get(p) is not None))
+    ctx.say(f"model vs oracle DPCS on the fusion images: SRCC {agreement['image_srcc_model_vs_oracle']}")
+    return summary

@@ -1,0 +1,250 @@
+"""The demo's model stages: synthetic data, training, export, scoring, alignment (SPEC 2-7).
+
+Each ``stage_*`` function takes the :class:`~.runner.StageContext`, does one job through the
+library (``data.synth``, ``train``, ``scoring``, ``evaluation``), writes under the run directory
+and returns a small summary that the run's README quotes. Layout of the run directory:
+
+``data/train``, ``data/heldout`` (``save_to_disk``), ``data/labels.md``; ``train/`` (the training
+run, ``train/final``); ``model/`` (the export); ``scores/heldout.jsonl``; ``alignment/``.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import datasets
+import numpy as np
+
+from ..config import ConfigError
+from ..factors import FACTOR_KEYS, FACTOR_SETS, VISIBILITY_KEY
+from .config import DemoConfig, resolve_path
+from .runner import StageContext
+from .table1 import table1_document, table1_rows
+
+TRAIN_DIR, HELDOUT_DIR = "data/train", "data/heldout"
+MODEL_DIR = "model"
+HELDOUT_SCORES = "scores/heldout.jsonl"
+SETTINGS_NAME = "demo_settings.json"
+
+
+# ----------------------------------------------------------------------------- helpers
+def load_demo_recipe(config: DemoConfig, out: Path | None = None):
+    """The training recipe of the demo: the YAML + overrides, with data.path / output_dir set."""
+    from ..train import load_recipe
+
+    recipe = load_recipe(resolve_path(config.train.recipe), config.train.overrides)
+    if out is not None:
+        recipe.data.path = str(out / TRAIN_DIR)
+        recipe.run.output_dir = str(out / "train")
+    return recipe
+
+
+def recipe_image_size(config: DemoConfig) -> int:
+    """The image side the demo renders at: ``data.image_size`` or the recipe architecture's input."""
+    if config.data.image_size is not None:
+        return config.data.image_size
+    from ..model import load_architecture
+
+    recipe = load_demo_recipe(config)
+    return load_architecture(recipe.model.architecture, recipe.model.overrides).vision.image_size
+
+
+def trained_factor_set(config: DemoConfig) -> str | tuple[str, ...]:
+    """The factors the recipe trains (its factor-prompt tasks), as a set name where one matches.
+
+    The scorer scores exactly these prompts, and the alignment report computes the oracle
+    confidence over the same factors. Raises ``ConfigError`` when ``visibility`` is not trained.
+    """
+    from ..train import expand_tasks
+
+    recipe = load_demo_recipe(config)
+    keys = tuple(k for k in expand_tasks(recipe.data.tasks) if k in FACTOR_KEYS)
+    if VISIBILITY_KEY not in keys:
+        raise ConfigError(f"{config.train.recipe}: data.tasks must include 'visibility' (S_L) for the demo to "
+                          f"score DPCS; it trains {list(keys)}")
+    for name, members in FACTOR_SETS.items():
+        if set(members) == set(keys):
+            return name
+    return keys
+
+
+def factor_set_json(factor_set) -> str | list[str]:
+    return factor_set if isinstance(factor_set, str) else list(factor_set)
+
+
+def open_scorer(ctx: StageContext):
+    """The exported scorer of this run (``model/``), with the demo's batch size."""
+    from ..scoring import Scorer, ScoringConfig
+
+    d = ctx.path(MODEL_DIR)
+    config = ScoringConfig.for_directory(d, batch_size=ctx.config.score.batch_size)
+    return Scorer.from_pretrained(d, config=config)
+
+
+def read_jsonl(path: Path) -> list[dict]:
+    """Rows of a JSONL file; a malformed line raises ``ValueError`` naming the file and line."""
+    rows = []
+    for n, line in enumerate(Path(path).read_text().splitlines(), 1):
+        if line.strip():
+            try:
+                rows.append(json.loads(line))
+            except json.JSONDecodeError as e:
+                raise ValueError(f"{path} line {n}: not JSON: {e}") from None
+    return rows
+
+
+# ----------------------------------------------------------------------------- stages
+def stage_table1(ctx: StageContext) -> dict:
+    rows = table1_rows()
+    (ctx.path("table1.md")).write_text(table1_document(rows))
+    (ctx.path("table1.json")).write_text(json.dumps(rows, indent=2) + "\n")
+    for r in rows:
+        ctx.say(f"{r['name']:<17s} GCS {r['gcs']:.2f} DPCS {r['dpcs']:.2f} "
+                f"(paper: GCS {r['paper_gcs']}, DPCS {r['paper_dpcs']})")
+    return {"rows": [{k: r[k] for k in ("name", "gcs", "dpcs", "paper_gcs", "paper_dpcs")} for r in rows]}
+
+
+def stage_data(ctx: StageContext) -> dict:
+    """Render the training set and the held-out set (different seeds) and save them."""
+    from ..data.labels import histogram_table, label_confidences
+    from ..data.synth import generate_dataset
+
+    d = ctx.config.data
+    size = recipe_image_size(ctx.config)
+    summary = {"image_size": size}
+    doc = ["# Label statistics of the demo's synthetic data", "",
+           "Synthetic images from `cleanmap_train.data.synth.generate_dataset` (procedural roads + degradation "
+           "operators; labels are the generator's own, see data_cards/synthetic_roads.md). Not the paper's data.", ""]
+    for name, rel, n, seed in (("train", TRAIN_DIR, d.n_train, d.train_seed),
+                               ("heldout", HELDOUT_DIR, d.n_heldout, d.heldout_seed)):
+        ctx.say(f"rendering {n} {size}px images for {name} (seed {seed}, {d.num_proc} processes)")
+        ds = generate_dataset(n, seed, size, num_proc=d.num_proc)
+        target = ctx.path(rel)
+        shutil.rmtree(target, ignore_errors=True)
+        ds.save_to_disk(str(target))
+        conf = label_confidences(ds)
+        summary[name] = {"n": n, "seed": seed, "path": rel, "label_dpcs_mean": float(np.nanmean(conf["dpcs"])),
+                         "label_gcs_mean": float(np.nanmean(conf["gcs"]))}
+        doc += [f"## {name}: {n} images, seed {seed}, {size} px", "", "```", histogram_table(ds), "```", ""]
+    ctx.path("data", "labels.md").write_text("\n".join(doc))
+    return summary
+
+
+def _settings_match(path: Path, settings: dict) -> bool:
+    try:
+        return json.loads(path.read_text()) == settings
+    except (OSError, json.JSONDecodeError):
+        return False
+
+
+def stage_train(ctx: StageContext) -> dict:
+    """Train with the recipe (``cleanmap train`` semantics); resume an interrupted identical run."""
+    from ..train import train
+    from ..train.checkpoint import list_checkpoints
+
+    recipe = load_demo_recipe(ctx.config, ctx.out)
+    out = Path(recipe.run.output_dir)
+    settings = {"recipe": ctx.config.train.recipe, "overrides": ctx.config.train.overrides,
+                "data": recipe.data.path}
+    resume = None
+    if out.exists() and list_checkpoints(out) and _settings_match(out / SETTINGS_NAME, settings):
+        resume = True
+        ctx.say(f"resuming the interrupted run in {out} from {list_checkpoints(out)[-1].name}")
+    elif out.exists():
+        shutil.rmtree(out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / SETTINGS_NAME).write_text(json.dumps(settings) + "\n")
+    ctx.say(f"recipe {ctx.config.train.recipe} ({recipe.model.architecture}), data {recipe.data.path}")
+    result = train(recipe, resume=resume)
+    s = result.summary
+    ctx.say(f"{result.global_step}/{result.total_steps} steps, {s['steps_per_second']:.2f} steps/s, "
+            f"last loss {result.last_log.get('loss', float('nan')):.4f}")
+    return {"steps": result.global_step, "seconds": s["seconds"], "steps_per_second": s["steps_per_second"],
+            "train_examples": s["train_examples"], "last_loss": result.last_log.get("loss"),
+            "eval": {k: v for k, v in result.eval_metrics.items() if isinstance(v, (int, float))},
+            "architecture": recipe.model.architecture, "final_dir": "train/final"}
+
+
+def stage_export(ctx: StageContext) -> dict:
+    """Export ``train/final`` to ``model/`` with the scoring config of the trained factor set."""
+    from ..scoring import ScoringConfig, export_checkpoint
+
+    factor_set = trained_factor_set(ctx.config)
+    config = ScoringConfig(factors_set=factor_set, variant=ctx.config.score.variant,
+                           batch_size=ctx.config.score.batch_size)
+    report = export_checkpoint(ctx.path("train", "final"), ctx.path(MODEL_DIR), scoring_config=config,
+                               overwrite=True)
+    par = report["parity"]
+    ctx.say(f"exported to {MODEL_DIR}/: factor set {factor_set_json(factor_set)}, parity max |delta p| "
+            f"{par['max_abs_delta_p']:.2e} (tolerance {par['tolerance']:g})")
+    return {"factors_set": factor_set_json(factor_set), "max_abs_delta_p": par["max_abs_delta_p"],
+            "weights": report["weights"]}
+
+
+def stage_score_heldout(ctx: StageContext) -> dict:
+    """Score every held-out image with the exported model into ``scores/heldout.jsonl``."""
+    from ..scoring import score_dataset
+
+    out = ctx.path(HELDOUT_SCORES)
+    out.unlink(missing_ok=True)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    summary = score_dataset(open_scorer(ctx), datasets.load_from_disk(str(ctx.path(HELDOUT_DIR))), out)
+    rows = [r for r in read_jsonl(out) if not r.get("error")]
+    ctx.say(f"scored {summary.scored} held-out images ({summary.errors} unreadable) -> {HELDOUT_SCORES}")
+    return {"n": summary.scored, "errors": summary.errors,
+            "mean_dpcs": float(np.mean([r["dpcs"] for r in rows])) if rows else None,
+            "mean_visibility": float(np.mean([r["visibility"] for r in rows])) if rows else None}
+
+
+def oracle_dpcs_agreement(heldout, pred_rows: list[dict], factor_set, variant: str) -> dict:
+    """Model DPCS against the label-derived (oracle) DPCS of the same factors: SRCC, PLCC, MAE."""
+    from ..data.labels import label_confidences
+    from ..evaluation import metrics as M
+
+    oracle = label_confidences(heldout, factor_set=factor_set, variant=variant)["dpcs"]
+    by_id = {str(i): k for k, i in enumerate(heldout.select_columns(["id"])["id"])}
+    pairs = [(r["dpcs"], oracle[by_id[str(r["id"])]]) for r in pred_rows
+             if not r.get("error") and str(r["id"]) in by_id and not np.isnan(oracle[by_id[str(r["id"])]])]
+    pred = np.array([p for p, _ in pairs], np.float64)
+    ref = np.array([o for _, o in pairs], np.float64)
+    out = {"n": len(pairs), "mean_model_dpcs": float(pred.mean()), "mean_oracle_dpcs": float(ref.mean())}
+    for name, fn in (("srcc", M.srcc), ("plcc", M.plcc), ("mae", M.mae)):
+        try:
+            out[name] = float(fn(pred, ref))
+        except M.UndefinedMetric as e:
+            out[name] = None
+            out[f"{name}_undefined"] = str(e)
+    return out
+
+
+def stage_alignment(ctx: StageContext) -> dict:
+    """The alignment report on the held-out set; the generator's labels stand in for humans."""
+    from ..evaluation import benchmark_report
+
+    heldout = datasets.load_from_disk(str(ctx.path(HELDOUT_DIR)))
+    factor_set = trained_factor_set(ctx.config)
+    d, a = ctx.config.data, ctx.config.alignment
+    report, paths = benchmark_report(
+        heldout, ctx.path(HELDOUT_SCORES), ctx.path("alignment"),
+        dataset_name=f"data/heldout ({len(heldout)} synthetic images, seed {d.heldout_seed}; the model "
+                     f"trained on seed {d.train_seed})",
+        model_name=f"model/ (recipe {ctx.config.train.recipe})", factor_set=factor_set,
+        variant=ctx.config.score.variant, n_resamples=a.bootstrap_resamples, seed=a.seed)
+    oracle = oracle_dpcs_agreement(heldout, read_jsonl(ctx.path(HELDOUT_SCORES)), factor_set,
+                                   ctx.config.score.variant)
+    oracle["note"] = ("model DPCS against the DPCS of the generator's labels (same factors and formula); the "
+                      "report's own comparison is against the GCS of the labels, as the paper's evaluators used")
+    ctx.path("alignment", "oracle_dpcs.json").write_text(json.dumps(oracle, indent=2) + "\n")
+    g, p = report["gcs"], report["dpcs"]
+    ctx.say(f"{report['n']} images; vs oracle GCS: DPCS SRCC {p['srcc']}, MAE {p['mae']:.3f}; "
+            f"GCS SRCC {g['srcc']}, MAE {g['mae']:.3f}")
+    ctx.say(f"model DPCS vs oracle DPCS: SRCC {oracle['srcc']}, MAE {oracle['mae']}")
+    keep = ("mean_pred", "mean_human", "mean_ratio_accuracy", "mae", "rmse", "srcc", "srcc_ci", "plcc",
+            "within_1", "kappa")
+    return {"n": report["n"], "factor_set": factor_set_json(factor_set), "data": report["data"],
+            "gcs": {k: g[k] for k in keep}, "dpcs": {k: p[k] for k in keep},
+            "per_factor": {k: {"mae": v["mae"], "srcc": v["srcc"]} for k, v in report["per_factor"].items()},
+            "oracle_dpcs": {k: oracle[k] for k in ("n", "srcc", "plcc", "mae", "mean_model_dpcs", "mean_oracle_dpcs")},
+            "files": {k: str(Path(v).relative_to(ctx.out)) for k, v in paths.items()}}

@@ -1,0 +1,60 @@
+# Trains the tiny scoring model on a synthetic dataset on 2 CPU cores in minutes.
+# Run:
+#   cleanmap train --config recipes/tiny_cpu.yaml --data DATASET_DIR --output-dir runs/tiny_cpu
+# (DATASET_DIR: cleanmap_train.data.synth.generate_dataset(2000, seed, image_size=128).save_to_disk(DIR))
+# Not the paper's model: a random conv tower (see cleanmap_train/model/configs/tiny_conv.json) and
+# a 4-layer random LLaMA. Because nothing here is pretrained, the recipe trains the tower and the
+# LLM's embed_tokens / lm_head beside LoRA and the projector; the paper recipe trains only
+# projector + LoRA.
+
+model:
+  architecture: tiny_conv          # random conv tower at 128 px + tiny LLaMA + local tiny tokenizer
+  init: random                     # explicit random init of tower and LLM from the seed
+  overrides:                       # architecture keys changed for this recipe (nested)
+    vision:
+      frozen: false                # the random tower has nothing pretrained to keep: train it
+    lora:
+      modules_to_save: [embed_tokens, lm_head]  # the random LLM's embeddings and head train in full
+  gradient_checkpointing: false    # not needed at this size
+
+data:
+  path: null                       # give --data DIR (a datasets save_to_disk directory)
+  tasks: [clear_day, lane_clarity] # the paper's daytime factor set (5 prompts) + the C_L prompt
+  train_split: train               # split used when the directory holds a DatasetDict
+  eval_split: validation           # held-out split if present, else eval_fraction of the rows
+  eval_fraction: 0.1               # 10% of the rows held out (200 of 2,000)
+  split_seed: 0                    # seed of the held-out split
+  eval_max_rows: 60                # held-out rows evaluated at the end (x 6 tasks, x 11 answers)
+  max_train_rows: null             # every training row
+  num_workers: 0                   # decode in the training process (2 cores)
+
+optim:
+  lr: 2.0e-3                       # max LR for a randomly initialised tiny model
+  weight_decay: 0.01               # not applied to biases and norm weights
+  betas: [0.9, 0.999]              # AdamW betas
+  eps: 1.0e-8                      # AdamW epsilon
+  schedule: cosine                 # cosine decay after warmup, as in the paper
+  warmup_ratio: 0.05               # linear warmup over 5% of all steps, as in the paper
+  max_grad_norm: 1.0               # gradient clipping
+
+run:
+  output_dir: runs/tiny_cpu        # checkpoints, metrics.jsonl, final/
+  seed: 0                          # set before the model and its LoRA are created
+  num_epochs: 1                    # upper bound; max_steps ends the run first
+  max_steps: 300                   # optimizer steps (x batch 32 = 9,600 (row, task) examples)
+  batch_size: 32                   # examples per step
+  eval_batch_size: 16              # held-out examples per forward (each x 11 score answers)
+  gradient_accumulation_steps: 1   # no accumulation
+  mixed_precision: 'no'            # float32 on the CPU
+  logging_steps: 10                # one metrics.jsonl line per 10 steps
+  eval_steps: null                 # evaluate once, at the end
+  save_steps: 100                  # checkpoint-N every 100 steps (resume with --resume)
+  save_total_limit: 1              # keep only the newest checkpoint
+  progress_bar: true               # tqdm progress bar
+  cpu_threads: 1                   # one torch thread: on 2 shared cores, 2 OpenMP threads spin-wait and crawl
+
+tracking:
+  report_to: [tensorboard]         # tensorboard event files under OUTPUT_DIR/logs ([wandb] also works)
+  project: cleanmap_tiny           # tracker project name
+  run_name: null                   # tracker run name (wandb)
+  wandb_mode: offline              # used only with wandb; WANDB_MODE in the environment wins
