@@ -1,6 +1,6 @@
 """Scoring throughput: generate-and-parse vs one forward per prompt vs the prefix-cached Scorer.
 
-    python eval/bench_scoring.py                       # tiny + medium random-weight models, CPU
+    python eval/bench_scoring.py                       # tiny + paper_layout random-weight models, CPU
     python eval/bench_scoring.py --models tiny --images 8 --repeats 5
 
 For each model (random weights: speed does not depend on training) and the same batch of real
@@ -36,11 +36,12 @@ REPO = Path(__file__).resolve().parents[1]
 #: Architectures timed: a shipped name plus dotted overrides (random weights).
 MODELS = {
     "tiny": ("tiny", {}),
-    # a wider, deeper LLM and 4x the image tokens: closer to the paper's cost balance, CPU-sized
-    "medium": ("tiny", {"vision.image_size": 224, "vision.timm_kwargs": {"img_size": 224},
-                        "llm.config.hidden_size": 768, "llm.config.intermediate_size": 2048,
-                        "llm.config.num_hidden_layers": 8, "llm.config.num_attention_heads": 12,
-                        "llm.config.num_key_value_heads": 12, "llm.config.max_position_embeddings": 1024}),
+    # the paper's token layout (448 px -> 1024 patches -> 256 merged image tokens, so the shared
+    # prefix outweighs each prompt's suffix as with EVA-g + LLaMA-2-7B) on a CPU-sized LLM
+    "paper_layout": ("tiny", {"vision.image_size": 448, "vision.timm_kwargs": {"img_size": 448},
+                              "llm.config.hidden_size": 512, "llm.config.intermediate_size": 1408,
+                              "llm.config.num_hidden_layers": 8, "llm.config.num_attention_heads": 8,
+                              "llm.config.num_key_value_heads": 8, "llm.config.max_position_embeddings": 2048}),
 }
 
 

@@ -64,9 +64,12 @@ def load_held_out(path: str, split: str | None, max_images: int | None):
 
 
 def measure(model_dir: str, scoring: dict, data: str, split: str | None, max_images: int | None,
-            repeats: int, device: str) -> dict:
+            repeats: int, device: str, threads: int | None) -> dict:
     """In a fresh process: load one scorer, score the held-out images, time it, report its memory."""
     import torch
+
+    if threads:
+        torch.set_num_threads(threads)
 
     from cleanmap_train.config import from_dict
     from cleanmap_train.distill import count_parameters
@@ -193,6 +196,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--batch-size", type=int, default=16, help="images per forward, both models")
     p.add_argument("--device", default="cpu", help="cpu, cuda or cuda:N (both models)")
     p.add_argument("--repeats", type=int, default=3, help="timed passes per model (best is reported)")
+    p.add_argument("--threads", type=int, default=1,
+                   help="torch intra-op threads of both models on a CPU (default 1, as the CPU recipes: on "
+                        "shared cores more threads spin-wait; 0 = torch's default)")
     p.add_argument("--out", type=Path, default=RESULTS / "distill_benchmark.json", help="JSON output")
     args = p.parse_args(argv)
 
@@ -208,14 +214,16 @@ def main(argv: list[str] | None = None) -> int:
     data_name = f"{args.data} ({len(ds)} images; sources {dict(sources)})"
     synthetic = all(s.startswith("synth") for s in sources)
     print(f"scoring {len(ds)} images with the teacher, then the student, each in its own process ...", file=sys.stderr)
-    teacher = _run_isolated(args.teacher, scoring, args.data, args.split, args.max_images, args.repeats, args.device)
-    student = _run_isolated(args.student, scoring, args.data, args.split, args.max_images, args.repeats, args.device)
+    run = (scoring, args.data, args.split, args.max_images, args.repeats, args.device, args.threads or None)
+    teacher = _run_isolated(args.teacher, *run)
+    student = _run_isolated(args.student, *run)
     keys = from_dict(ScoringConfig, scoring).factor_keys
     result = {
         "benchmark": "distillation: teacher vs student (issue 9)",
         "data": (f"{data_name}; " + ("synthetic images from cleanmap_train.data.synth with the generator's oracle labels, "
                                      "not human ratings and not the paper's data" if synthetic else "labels as imported")),
-        "device": args.device, "batch_size": args.batch_size, "repeats": args.repeats, "scoring_config": scoring,
+        "device": args.device, "threads": teacher["torch_threads"], "batch_size": args.batch_size,
+        "repeats": args.repeats, "scoring_config": scoring,
         "teacher": {k: v for k, v in teacher.items() if k != "rows"},
         "student": {k: v for k, v in student.items() if k != "rows"},
         "size_ratio": teacher["params"] / student["params"],

@@ -13,20 +13,20 @@
 # eva_giant_patch14_224 with 39 blocks (MiniGPT-v2's lane-detection-pretrained EVA converted);
 # missing or unexpected keys stop the run.
 
-model:
+model:                             # which architecture, how it starts, what trains
   architecture: paper              # cleanmap_train/model/configs/paper.json (EVA-g/14 448 + LLaMA-2-7B)
   init: pretrained                 # load vision.pretrained_path and llm.name_or_path strictly
   overrides:                       # architecture keys to change (nested; merged into paper.json)
-    vision:
+    vision:                        # the vision tower
       pretrained_path: null        # local EVA ViT-g/14 weights file (required for init: pretrained)
       frozen: true                 # the paper freezes the tower: only projector + LoRA train
-    llm:
+    llm:                           # the language model
       name_or_path: meta-llama/Llama-2-7b-hf  # local directory or hub id of LLaMA-2-7B
-    lora:
+    lora:                          # LoRA
       modules_to_save: []          # nothing of the LLM trains in full
   gradient_checkpointing: false    # true trades ~30% speed for ~1.3 GiB less activation memory
 
-data:
+data:                              # the dataset and the (row, task) examples drawn from it
   path: null                       # datasets save_to_disk directory; give --data DIR
   tasks: [all, lane_clarity, description]  # every factor prompt, the C_L prompt and the scene description
   train_split: train               # split used when the directory holds a DatasetDict
@@ -37,7 +37,7 @@ data:
   max_train_rows: null             # use every training row
   num_workers: 4                   # DataLoader workers per GPU (448 px decoding)
 
-optim:
+optim:                             # AdamW and the learning-rate schedule
   lr: 1.0e-5                       # max learning rate (paper)
   weight_decay: 0.05               # MiniGPT-v2's; not applied to biases and norm weights
   betas: [0.9, 0.999]              # AdamW betas
@@ -46,7 +46,7 @@ optim:
   warmup_ratio: 0.05               # linear warmup over 5% of all optimizer steps (not per epoch)
   max_grad_norm: 1.0               # gradient clipping
 
-run:
+run:                               # length, batching, precision, logging, evaluation, checkpoints
   output_dir: runs/paper           # checkpoints, metrics.jsonl, final/
   seed: 42                         # set before the model and its LoRA are created
   num_epochs: 20                   # paper
@@ -61,7 +61,7 @@ run:
   save_total_limit: 3              # keep the newest 3 checkpoints
   progress_bar: true               # tqdm on the main process
 
-tracking:
+tracking:                          # experiment trackers (metrics.jsonl is always written)
   report_to: [wandb]               # wandb via accelerate; [tensorboard] is the alternative
   project: cleanmap                # wandb project / tensorboard run group
   run_name: paper_eva_g_llama2_7b_lora  # wandb run name

@@ -7,17 +7,17 @@
 # LLM's embed_tokens / lm_head beside LoRA and the projector; the paper recipe trains only
 # projector + LoRA.
 
-model:
+model:                             # which architecture, how it starts, what trains
   architecture: tiny_conv          # random conv tower at 128 px + tiny LLaMA + local tiny tokenizer
   init: random                     # explicit random init of tower and LLM from the seed
   overrides:                       # architecture keys changed for this recipe (nested)
-    vision:
+    vision:                        # the vision tower
       frozen: false                # the random tower has nothing pretrained to keep: train it
-    lora:
+    lora:                          # LoRA
       modules_to_save: [embed_tokens, lm_head]  # the random LLM's embeddings and head train in full
   gradient_checkpointing: false    # not needed at this size
 
-data:
+data:                              # the dataset and the (row, task) examples drawn from it
   path: null                       # give --data DIR (a datasets save_to_disk directory)
   tasks: [clear_day, lane_clarity] # the paper's daytime factor set (5 prompts) + the C_L prompt
   train_split: train               # split used when the directory holds a DatasetDict
@@ -28,7 +28,7 @@ data:
   max_train_rows: null             # every training row
   num_workers: 0                   # decode in the training process (2 cores)
 
-optim:
+optim:                             # AdamW and the learning-rate schedule
   lr: 2.0e-3                       # max LR for a randomly initialised tiny model
   weight_decay: 0.01               # not applied to biases and norm weights
   betas: [0.9, 0.999]              # AdamW betas
@@ -37,7 +37,7 @@ optim:
   warmup_ratio: 0.05               # linear warmup over 5% of all steps, as in the paper
   max_grad_norm: 1.0               # gradient clipping
 
-run:
+run:                               # length, batching, precision, logging, evaluation, checkpoints
   output_dir: runs/tiny_cpu        # checkpoints, metrics.jsonl, final/
   seed: 0                          # set before the model and its LoRA are created
   num_epochs: 1                    # upper bound; max_steps ends the run first
@@ -53,7 +53,7 @@ run:
   progress_bar: true               # tqdm progress bar
   cpu_threads: 1                   # one torch thread: on 2 shared cores, 2 OpenMP threads spin-wait and crawl
 
-tracking:
+tracking:                          # experiment trackers (metrics.jsonl is always written)
   report_to: [tensorboard]         # tensorboard event files under OUTPUT_DIR/logs ([wandb] also works)
   project: cleanmap_tiny           # tracker project name
   run_name: null                   # tracker run name (wandb)

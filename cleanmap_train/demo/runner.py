@@ -101,6 +101,10 @@ def run_stages(stages: Sequence[Stage], ctx: StageContext, *, force: bool = Fals
         if unknown:
             raise ValueError(f"unknown demo stage(s) {unknown}; stages: {', '.join(names)}")
     ctx.out.mkdir(parents=True, exist_ok=True)
+    for s in stages:  # summaries recorded by earlier runs, for stages that do not run now
+        marker = read_marker(ctx.out, s.name)
+        if marker is not None:
+            ctx.results[s.name] = marker.get("result", {})
     ran: set[str] = set()
     status: dict[str, dict] = {}
     total = time.perf_counter()
@@ -110,9 +114,9 @@ def run_stages(stages: Sequence[Stage], ctx: StageContext, *, force: bool = Fals
         reason = skip_reason(stage, ctx, ran, force)
         if reason is not None:
             marker = read_marker(ctx.out, stage.name) or {}
-            ctx.results[stage.name] = marker.get("result", {})
             print(f"{head} -- skipped, {reason}; --force redoes it", file=ctx.log, flush=True)
-            status[stage.name] = {"status": "skipped", "seconds": 0.0, "result": ctx.results[stage.name]}
+            status[stage.name] = {"status": "skipped", "seconds": 0.0, "recorded_seconds": marker.get("seconds"),
+                                  "result": ctx.results.get(stage.name, {})}
             continue
         print(head, file=ctx.log, flush=True)
         t0 = time.perf_counter()

@@ -243,7 +243,7 @@ def stage_alignment(ctx: StageContext) -> dict:
     ctx.say(f"model DPCS vs oracle DPCS: SRCC {oracle['srcc']}, MAE {oracle['mae']}")
     keep = ("mean_pred", "mean_human", "mean_ratio_accuracy", "mae", "rmse", "srcc", "srcc_ci", "plcc",
             "within_1", "kappa")
-    return {"n": report["n"], "factor_set": factor_set_json(factor_set), "data": report["data"],
+    return {"n": report["n"], "factor_set": factor_set_json(factor_set), "data": report["data_description"],
             "gcs": {k: g[k] for k in keep}, "dpcs": {k: p[k] for k in keep},
             "per_factor": {k: {"mae": v["mae"], "srcc": v["srcc"]} for k, v in report["per_factor"].items()},
             "oracle_dpcs": {k: oracle[k] for k in ("n", "srcc", "plcc", "mae", "mean_model_dpcs", "mean_oracle_dpcs")},

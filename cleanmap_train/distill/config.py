@@ -12,6 +12,7 @@ Kept free of heavy imports: :mod:`cleanmap_train.train.recipe` imports it to typ
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Literal
 
 from ..factors import FACTOR_SETS, resolve_factor_set
 
@@ -42,7 +43,7 @@ class DistillSection:
     cache_dir: str | None = None
     factors_set: str | list[str] | None = None
     teacher_batch_size: int | None = None
-    teacher_dtype: str = "auto"
+    teacher_dtype: Literal["auto", "float32", "bfloat16", "float16"] = "auto"
 
     def __post_init__(self):
         if not 0.0 <= self.kd_ratio <= 1.0:
@@ -55,5 +56,3 @@ class DistillSection:
             if isinstance(self.factors_set, str) and self.factors_set not in FACTOR_SETS:
                 raise ValueError(f"distill.factors_set {self.factors_set!r}: not one of {', '.join(FACTOR_SETS)}")
             resolve_factor_set(self.factors_set if isinstance(self.factors_set, str) else tuple(self.factors_set))
-        if self.teacher_dtype not in ("auto", "float32", "bfloat16", "float16"):
-            raise ValueError(f"distill.teacher_dtype must be auto, float32, bfloat16 or float16, got {self.teacher_dtype!r}")

@@ -177,8 +177,8 @@ class TeacherCache:
 
     def _write_part(self, directory: Path, key: str, ids: list[str], dist: np.ndarray, c_l: np.ndarray) -> None:
         directory.mkdir(parents=True, exist_ok=True)
-        n = len(list(directory.glob("part-*.safetensors")))
-        path = directory / f"part-{n:05d}.safetensors"
+        taken = [int(p.stem.split("-")[1]) for p in directory.glob("part-*.safetensors") if p.stem.split("-")[1].isdigit()]
+        path = directory / f"part-{max(taken, default=-1) + 1:05d}.safetensors"
         tmp = directory / f".tmp-{path.name}-{os.getpid()}"
         meta = {"ids": json.dumps(ids), "factor_keys": json.dumps(list(self.factor_keys)),
                 "teacher_fingerprint": self.fingerprint, "dataset_key": key}

@@ -4,9 +4,9 @@ The aligned points of the selected local maps, and the prior map's lane points a
 does, are clustered with ``sklearn.cluster.DBSCAN(algorithm="kd_tree")``; noise is dropped and
 every cluster that holds at least ``min_local_points`` local-map points gives lane lines.
 Prior points help connect clusters and confirm lanes: a fused lane line with no prior point
-within ``link_distance`` (a lane the prior does not know, or a false detection) must be seen by
-``min_maps_new_lane`` distinct local maps within that distance. Support is counted per lane
-line, not per cluster, so that a fragment chained to a real lane does not borrow its support.
+within ``link_distance`` (a lane the prior does not know, or a false detection) must be built
+from the points of ``min_maps_new_lane`` distinct local maps. Support is counted per lane line,
+not per cluster, so that a fragment chained to a real lane does not borrow its support.
 The lane's geometry comes from the local-map points only, so that an out-of-date prior cannot
 pull the fused lane towards itself.
 
@@ -87,8 +87,8 @@ class FusionOutput:
     """Result of :func:`fuse_points`.
 
     ``labels (N,)`` is the cluster of every input point (-1 noise); ``lanes`` the fused lane
-    lines, each with ``support[i]`` = the number of distinct local maps with points within
-    ``link_distance`` of it.
+    lines, each with ``support[i]`` = the number of distinct local maps among the points it was
+    built from.
     """
 
     lanes: list[LaneLine]
@@ -136,7 +136,8 @@ def _sorted_median(a: np.ndarray) -> float:
     return float(a[m] if len(a) % 2 else 0.5 * (a[m - 1] + a[m]))
 
 
-def _track_lines(s: np.ndarray, lat: np.ndarray, config: DBSCANFusionConfig) -> list[tuple[np.ndarray, np.ndarray]]:
+def _track_lines(s: np.ndarray, lat: np.ndarray, config: DBSCANFusionConfig
+                 ) -> list[tuple[np.ndarray, np.ndarray, list[np.ndarray]]]:
     """Line tracks through points given in a cluster's principal frame ``(s, lat)``.
 
     Bins of ``bin_length`` are visited along ``s``. Each point of a bin joins the nearest live
@@ -145,9 +146,9 @@ def _track_lines(s: np.ndarray, lat: np.ndarray, config: DBSCANFusionConfig) -> 
     with their mean along-road and median lateral position. The remaining points split into
     groups wherever two sorted lateral neighbours are more than ``line_gap`` apart, and each group
     of ``min_bin_points`` or more starts a new track. Returns per track the arrays ``(s, lat)``,
-    ordered along ``s``. (No slope extrapolation: one bin hijacked by a dense crossing streak
-    would send it astray; lines within 20 degrees of the principal direction drift less than
-    0.4 m per 1 m bin.)
+    ordered along ``s``, and per step the indices of the input points it took. (No slope
+    extrapolation: one bin hijacked by a dense crossing streak would send it astray; lines within
+    20 degrees of the principal direction drift less than 0.4 m per 1 m bin.)
     """
     b = np.floor((s - s.min()) / config.bin_length).astype(np.int64)
     order = np.lexsort((lat, b))
@@ -155,8 +156,9 @@ def _track_lines(s: np.ndarray, lat: np.ndarray, config: DBSCANFusionConfig) -> 
     _, start, count = np.unique(b, return_index=True, return_counts=True)
     ts: list[list[float]] = []
     tl: list[list[float]] = []
+    tm: list[list[np.ndarray]] = []
     for i0, k in zip(start, count, strict=True):
-        ss, ls = s[i0:i0 + k], lat[i0:i0 + k]  # sorted by lateral offset inside the bin
+        ss, ls, ids = s[i0:i0 + k], lat[i0:i0 + k], order[i0:i0 + k]  # sorted by lateral offset
         here = float(ss.mean())
         live = [t for t in range(len(ts)) if here - ts[t][-1] <= config.max_gap]
         free = np.ones(k, dtype=bool)
@@ -169,35 +171,43 @@ def _track_lines(s: np.ndarray, lat: np.ndarray, config: DBSCANFusionConfig) -> 
                 if sel.sum() >= config.min_bin_points:
                     ts[t].append(float(ss[sel].mean()))
                     tl[t].append(_sorted_median(ls[sel]))
+                    tm[t].append(ids[sel])
                     free &= ~sel
         if free.sum() >= config.min_bin_points:
-            fs, fl = ss[free], ls[free]
+            fs, fl, fi = ss[free], ls[free], ids[free]
             cuts = np.flatnonzero(np.diff(fl) > config.line_gap) + 1
-            for gs, gl in zip(np.split(fs, cuts), np.split(fl, cuts), strict=True):
+            for gs, gl, gi in zip(np.split(fs, cuts), np.split(fl, cuts), np.split(fi, cuts), strict=True):
                 if len(gl) >= config.min_bin_points:
                     ts.append([float(gs.mean())])
                     tl.append([_sorted_median(gl)])
-    return [(np.array(a), np.array(c)) for a, c in zip(ts, tl, strict=True)]
+                    tm.append([gi])
+    return [(np.array(a), np.array(c), m) for a, c, m in zip(ts, tl, tm, strict=True)]
 
 
-def cluster_to_polylines(points: np.ndarray, config: DBSCANFusionConfig) -> list[np.ndarray]:
-    """Polylines ``(K, 2)`` through one cluster's points: line tracks along the cluster's
-    principal direction (numpy SVD), split at gaps, smoothed, short pieces dropped."""
-    p = as_points(points)
+def _cluster_lines(p: np.ndarray, config: DBSCANFusionConfig) -> list[tuple[np.ndarray, np.ndarray]]:
+    """``(polyline (K, 2), indices of the points of p it was built from)`` per lane line."""
     if len(p) < 2:
         return []
     c, u, n = principal_axes(p)
-    pieces = []
-    for ts, tl in _track_lines((p - c) @ u, (p - c) @ n, config):
+    out = []
+    for ts, tl, members in _track_lines((p - c) @ u, (p - c) @ n, config):
         cut = np.flatnonzero(np.diff(ts) > config.max_gap) + 1
-        for seg_s, seg_l in zip(np.split(ts, cut), np.split(tl, cut), strict=True):
+        bounds = np.split(np.arange(len(ts)), cut)
+        for steps in bounds:
+            seg_s, seg_l = ts[steps], tl[steps]
             if len(seg_s) < 2 or seg_s[-1] - seg_s[0] < config.min_lane_length:
                 continue
             if config.smoothing_window > 1 and len(seg_l) >= config.smoothing_window:
                 inner = uniform_filter1d(seg_l, config.smoothing_window, mode="nearest")
                 seg_l = np.concatenate([[seg_l[0]], inner[1:-1], [seg_l[-1]]])
-            pieces.append(c + np.outer(seg_s, u) + np.outer(seg_l, n))
-    return pieces
+            out.append((c + np.outer(seg_s, u) + np.outer(seg_l, n), np.concatenate([members[i] for i in steps])))
+    return out
+
+
+def cluster_to_polylines(points: np.ndarray, config: DBSCANFusionConfig) -> list[np.ndarray]:
+    """Polylines ``(K, 2)`` through one cluster's points: line tracks along the cluster's
+    principal direction (numpy SVD), split at gaps, smoothed, short pieces dropped."""
+    return [line for line, _ in _cluster_lines(as_points(points), config)]
 
 
 def fuse_points(points: np.ndarray, source: np.ndarray, config: DBSCANFusionConfig = DBSCANFusionConfig(),
@@ -226,21 +236,22 @@ def fuse_points(points: np.ndarray, source: np.ndarray, config: DBSCANFusionConf
         local = member & (src != PRIOR_SOURCE)
         if local.sum() < config.min_local_points:
             continue
-        pieces = cluster_to_polylines(p[local], config)
-        if not pieces:
+        lines = _cluster_lines(p[local], config)
+        if not lines:
             continue
         # support is judged per lane line, not per cluster: a fragment chained to a real lane
         # must not borrow that lane's maps or prior points
-        near = SegmentIndex(pieces, max_piece=config.bin_length)
-        q = near.query(p[member])
-        close = q.distance <= config.link_distance
-        msrc = src[member]
-        for i, piece in enumerate(pieces):
-            on = close & (q.line == i)
-            n_maps = len(np.unique(msrc[on & (msrc != PRIOR_SOURCE)]))
-            known = bool((on & (msrc == PRIOR_SOURCE)).any())
-            if n_maps == 0 or (not known and n_maps < config.min_maps_new_lane):
+        local_src = src[local]
+        prior_pts = p[member & (src == PRIOR_SOURCE)]
+        near_prior = None
+        if len(prior_pts):
+            q = SegmentIndex([line for line, _ in lines], max_piece=config.bin_length).query(prior_pts)
+            near_prior = set(q.line[q.distance <= config.link_distance].tolist())
+        for i, (line, members) in enumerate(lines):
+            n_maps = len(np.unique(local_src[members]))
+            known = near_prior is not None and i in near_prior
+            if not known and n_maps < config.min_maps_new_lane:
                 continue
-            lanes.append(LaneLine(f"fused:{len(lanes)}", piece, lane_type))
+            lanes.append(LaneLine(f"fused:{len(lanes)}", line, lane_type))
             support.append(int(n_maps))
     return FusionOutput(lanes, labels, eps, len(cluster_ids), int((labels < 0).sum()), support)

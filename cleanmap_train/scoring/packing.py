@@ -2,16 +2,21 @@
 
 The sequence of every task prompt is ``BOS "[INST] <Img>" | image | suffix_f | answer``; the part
 before the suffix is the same for all prompts. The scorer runs that *prefix* once into a KV cache
-and then feeds, in one row per image, the suffix and the candidate-trie tokens of every prompt,
-packed one block after the other:
+and then feeds the suffix and the candidate-trie tokens of every prompt, packed block after block
+into R rows per image (R = 1 by default for a wide LLM):
 
-    [ suffix_1  tree_1 | suffix_2  tree_2 | ... | suffix_lane ]   (query, Q tokens)
+    row 0: [ suffix_1  tree_1 | suffix_4  tree_4 | ... | pad ]
+    row 1: [ suffix_2  tree_2 | suffix_lane       | ...       ]      (R rows of Qr tokens)
 
 with a 4D attention mask that lets each token see the whole prefix, the earlier tokens of its own
-suffix, and (for a trie node) the trie nodes on its own path; and with position ids that restart
+suffix and (for a trie node) the trie nodes on its own path, and with position ids that restart
 at the prefix length in every block. Each block therefore computes exactly what a plain,
-separate forward of its own prompt and candidate would (up to float rounding), without copying
-the cache per prompt and without padding: the image rows all have the same prefix length.
+separate forward of its own prompt and candidate would (up to float rounding). The image rows all
+have the same prefix length, so images need no padding; the prefix cache is repeated R times.
+
+More rows cost padding and cache copies but shrink the (dense, masked) attention of each row;
+:func:`choose_rows` picks R from a FLOP estimate, which only pays for thin LLMs (the tiny CPU model),
+never for LLaMA-7B.
 """
 
 from __future__ import annotations
@@ -22,6 +27,8 @@ import torch
 
 from .candidates import CandidateTree
 
+#: Smallest estimated saving for which :func:`choose_rows` packs into more than one row.
+MIN_SAVING = 0.10
 #: Task key of the lane-clarity prompt, whose "clear" logit gives C_L (SPEC 4).
 LANE_CLARITY_TASK = "lane_clarity"
 
@@ -59,73 +66,126 @@ class PromptBlock:
         return 1 + (self.tree.n_nodes if self.tree is not None else 0)
 
 
+def assign_rows(lengths: list[int], rows: int) -> list[list[int]]:
+    """Block indices per row, longest first onto the emptiest row (balanced row lengths)."""
+    bins: list[list[int]] = [[] for _ in range(rows)]
+    totals = [0] * rows
+    for i in sorted(range(len(lengths)), key=lambda i: -lengths[i]):
+        r = totals.index(min(totals))
+        bins[r].append(i)
+        totals[r] += lengths[i]
+    return [sorted(b) for b in bins if b]
+
+
+def choose_rows(blocks, prefix_len: int, hidden: int, intermediate: int) -> int:
+    """Rows per image that minimise the estimated multiply-adds of the packed pass.
+
+    Per token and layer: the projections and MLP cost ``4 h^2 + 3 h i``; attention costs ``2 h``
+    per visible key (dense over the row: prefix + the whole row, as the 4D mask does not skip work).
+    More than one row is chosen only if it saves at least ``MIN_SAVING`` of the one-row cost, since
+    every row holds its own copy of the prefix cache (memory the estimate does not count).
+    """
+    lengths = [len(b.tokens) for b in blocks]
+    linear = 4 * hidden * hidden + 3 * hidden * intermediate
+
+    def cost(r: int) -> int:
+        width = max(sum(lengths[i] for i in row) for row in assign_rows(lengths, r))
+        return r * width * (linear + 2 * hidden * (prefix_len + width))
+
+    best = min(range(1, len(blocks) + 1), key=cost)
+    return best if cost(best) <= (1 - MIN_SAVING) * cost(1) else 1
+
+
 @dataclass(frozen=True)
 class PackedPrompts:
     """The packed query of all prompt blocks (built once per scorer, shared by every image).
 
     Attributes:
-        blocks: the prompt blocks in packing order.
-        input_ids: (Q,) all blocks' tokens.
-        position_offsets: (Q,) position of each token minus the prefix length.
-        allowed: (Q, Q) bool, query token i may attend to query token j.
-        read_index: (K,) query indices whose logits are read, block after block.
-        read_slices: per block, its slice of ``read_index`` (suffix end first, then trie nodes).
+        blocks: the prompt blocks, in the scorer's order.
+        input_ids: (R, Qr) tokens of each row (padding where a row is shorter).
+        position_offsets: (R, Qr) position of each token minus the prefix length.
+        allowed: (R, Qr, Qr) bool, query token i of a row may attend to token j of the same row.
+        real: (R, Qr) bool, False on padding.
+        read_index: (K,) row positions whose logits are computed (the union over rows).
+        block_reads: per block, ``(row, indices into read_index)``: suffix end first, then trie nodes.
     """
 
     blocks: tuple[PromptBlock, ...]
     input_ids: torch.Tensor
     position_offsets: torch.Tensor
     allowed: torch.Tensor
+    real: torch.Tensor
     read_index: torch.Tensor
-    read_slices: tuple[slice, ...]
+    block_reads: tuple[tuple[int, torch.Tensor], ...]
 
     @classmethod
-    def build(cls, blocks: list[PromptBlock] | tuple[PromptBlock, ...]) -> PackedPrompts:
+    def build(cls, blocks: list[PromptBlock] | tuple[PromptBlock, ...], rows: int = 1,
+              pad_id: int = 0) -> PackedPrompts:
         if not blocks:
             raise ValueError("no prompt blocks to pack")
-        q = sum(len(b.tokens) for b in blocks)
-        allowed = torch.zeros(q, q, dtype=torch.bool)
-        offsets = torch.zeros(q, dtype=torch.long)
-        ids, reads, slices = [], [], []
-        start = 0
-        for b in blocks:
-            m = len(b.suffix_ids)
-            suffix = slice(start, start + m)
-            allowed[suffix, suffix] = torch.tril(torch.ones(m, m, dtype=torch.bool))
-            offsets[suffix] = torch.arange(m)
-            block_reads = [start + m - 1]
-            if b.tree is not None:
-                for j in range(b.tree.n_nodes):
-                    i = start + m + j
-                    allowed[i, suffix] = True
-                    allowed[i, [start + m + a for a in b.tree.ancestors(j)]] = True
-                    offsets[i] = m - 1 + b.tree.node_depth[j]
-                    block_reads.append(i)
-            slices.append(slice(len(reads), len(reads) + len(block_reads)))
-            reads.extend(block_reads)
-            ids.extend(b.tokens)
-            start += len(b.tokens)
-        return cls(tuple(blocks), torch.tensor(ids, dtype=torch.long), offsets, allowed,
-                   torch.tensor(reads, dtype=torch.long), tuple(slices))
+        if not 1 <= rows <= len(blocks):
+            raise ValueError(f"rows must be in 1..{len(blocks)}, got {rows}")
+        layout = assign_rows([len(b.tokens) for b in blocks], rows)
+        width = max(sum(len(blocks[i].tokens) for i in row) for row in layout)
+        n = len(layout)
+        ids = torch.full((n, width), pad_id, dtype=torch.long)
+        offsets = torch.zeros(n, width, dtype=torch.long)
+        allowed = torch.zeros(n, width, width, dtype=torch.bool)
+        real = torch.zeros(n, width, dtype=torch.bool)
+        reads: dict[int, tuple[int, list[int]]] = {}
+        for r, row in enumerate(layout):
+            start = 0
+            for i in row:
+                b = blocks[i]
+                m = len(b.suffix_ids)
+                suffix = slice(start, start + m)
+                allowed[r, suffix, suffix] = torch.tril(torch.ones(m, m, dtype=torch.bool))
+                offsets[r, suffix] = torch.arange(m)
+                positions = [start + m - 1]
+                if b.tree is not None:
+                    for j in range(b.tree.n_nodes):
+                        q = start + m + j
+                        allowed[r, q, suffix] = True
+                        allowed[r, q, [start + m + a for a in b.tree.ancestors(j)]] = True
+                        offsets[r, q] = m - 1 + b.tree.node_depth[j]
+                        positions.append(q)
+                ids[r, start:start + len(b.tokens)] = torch.tensor(b.tokens)
+                real[r, start:start + len(b.tokens)] = True
+                reads[i] = (r, positions)
+                start += len(b.tokens)
+        union = sorted({q for _, pos in reads.values() for q in pos})
+        where = {q: k for k, q in enumerate(union)}
+        block_reads = tuple((reads[i][0], torch.tensor([where[q] for q in reads[i][1]])) for i in range(len(blocks)))
+        return cls(tuple(blocks), ids, offsets, allowed, real, torch.tensor(union, dtype=torch.long), block_reads)
+
+    @property
+    def rows(self) -> int:
+        return int(self.input_ids.shape[0])
+
+    @property
+    def width(self) -> int:
+        return int(self.input_ids.shape[1])
 
     @property
     def length(self) -> int:
-        return int(self.input_ids.numel())
+        """Real (non-padding) tokens over all rows."""
+        return int(self.real.sum())
 
     def attention_mask(self, prefix_len: int, batch: int, dtype: torch.dtype,
                        device: torch.device) -> torch.Tensor:
-        """Additive 4D mask (B, 1, Q, prefix_len + Q): 0 where allowed, the dtype's minimum elsewhere."""
-        allowed = torch.cat([torch.ones(self.length, prefix_len, dtype=torch.bool), self.allowed], dim=1)
+        """Additive 4D mask (B * R, 1, Qr, prefix_len + Qr), image-major rows: 0 where a token may
+        attend, the dtype's minimum elsewhere. Padding attends to the prefix only (no empty rows)."""
+        prefix = torch.ones(self.rows, self.width, prefix_len, dtype=torch.bool)
+        allowed = torch.cat([prefix, self.allowed], dim=2)
         mask = torch.zeros(allowed.shape, dtype=dtype)
         mask.masked_fill_(~allowed, torch.finfo(dtype).min)
-        return mask.to(device)[None, None].expand(batch, 1, -1, -1)
+        mask = mask.to(device)[None].expand(batch, -1, -1, -1)
+        return mask.reshape(batch * self.rows, 1, self.width, prefix_len + self.width)
 
     def position_ids(self, prefix_len: int, batch: int, device: torch.device) -> torch.Tensor:
-        """(B, Q) absolute positions: every block continues from the end of the shared prefix."""
-        return (self.position_offsets + prefix_len).to(device)[None].expand(batch, -1)
+        """(B * R, Qr) absolute positions: every block continues from the end of the shared prefix."""
+        return (self.position_offsets + prefix_len).to(device).repeat(batch, 1)
 
-    def block(self, task: str) -> PromptBlock:
-        for b in self.blocks:
-            if b.task == task:
-                return b
-        raise KeyError(task)
+    def batch_ids(self, batch: int, device: torch.device) -> torch.Tensor:
+        """(B * R, Qr) token ids, image-major (image b's rows are b*R .. b*R + R - 1)."""
+        return self.input_ids.to(device).repeat(batch, 1)

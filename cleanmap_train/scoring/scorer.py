@@ -5,7 +5,8 @@ Per batch of images (all of one size after ``image_transform``, so no padding is
 1. one vision pass: ``model.encode_images`` -> (B, N_img, D);
 2. one prefix pass: ``BOS "[INST] <Img>" + image`` into a transformers ``DynamicCache``;
 3. one packed pass against that cache: the suffix of every scored prompt plus its candidate-trie
-   tokens (:mod:`.packing`), reading the logits only where they are needed (``logits_to_keep``);
+   tokens, packed into R rows per image (:mod:`.packing`), reading the logits only where they
+   are needed (``logits_to_keep``);
 4. whole-sequence log-probabilities of the 11 answers per prompt (:mod:`.candidates`), softmax
    over them (``confidence.score_distribution``), C_L = sigmoid(logit of "clear") after the
    lane-clarity prompt (``confidence.lane_clarity``), then the row (:mod:`.rows`).
@@ -26,7 +27,7 @@ from transformers import DynamicCache
 from .. import confidence as conf
 from ..factors import FACTORS, LANE_CLARITY_PROMPT
 from .candidates import CandidateTree, answer_sequences, lane_clarity_token
-from .packing import LANE_CLARITY_TASK, PackedPrompts, PromptBlock
+from .packing import LANE_CLARITY_TASK, PackedPrompts, PromptBlock, choose_rows
 from .rows import score_rows
 from .settings import ScoringConfig
 
@@ -103,9 +104,17 @@ class Scorer:
             raise ValueError(f"attention backend {impl!r} cannot take the packed prompts' 4D mask; "
                              f"load the LLM with attn_implementation in {MASKED_ATTENTION}")
         self.prefix_ids, blocks = prompt_blocks(model, self.config.factor_keys)
-        self.packed = PackedPrompts.build(blocks)
+        rows = self.config.prompt_rows or self._auto_rows(blocks)
+        self.packed = PackedPrompts.build(blocks, rows=min(rows, len(blocks)),
+                                          pad_id=model.tokenizer.pad_token_id or 0)
         self._cache_kw = _cache_kwarg(model.llm)
         self._embed = model.llm.get_input_embeddings()
+
+    def _auto_rows(self, blocks) -> int:
+        cfg = _base_model(self.model.llm).config
+        hidden = cfg.hidden_size
+        prefix_len = len(self.prefix_ids) + int(getattr(self.model, "num_image_tokens", 0))
+        return choose_rows(blocks, prefix_len, hidden, getattr(cfg, "intermediate_size", None) or 4 * hidden)
 
     @classmethod
     def from_pretrained(cls, directory: str | Path, config: ScoringConfig | None = None, **kwargs):
@@ -135,16 +144,18 @@ class Scorer:
         return cache
 
     def packed_pass(self, cache: DynamicCache, batch: int) -> torch.Tensor:
-        """All prompts' suffix + candidate tokens against ``cache``; returns the read logits (B, K, V)."""
+        """All prompts' suffix + candidate tokens against ``cache`` (repeated per row, in place);
+        returns the read logits (B, R, K, V)."""
         prefix_len = cache.get_seq_length()
         p = self.packed
-        x = self._embed(p.input_ids.to(self.device))[None].expand(batch, -1, -1)
+        if p.rows > 1:
+            cache.batch_repeat_interleave(p.rows)
         out = self.model.llm(
-            inputs_embeds=x,
+            inputs_embeds=self._embed(p.batch_ids(batch, self.device)),
             attention_mask=p.attention_mask(prefix_len, batch, self.compute_dtype, self.device),
             position_ids=p.position_ids(prefix_len, batch, self.device),
             use_cache=True, logits_to_keep=p.read_index.to(self.device), **{self._cache_kw: cache})
-        return out.logits
+        return out.logits.view(batch, p.rows, *out.logits.shape[1:])
 
     @torch.inference_mode()
     def answer_log_probs(self, pixel_values: torch.Tensor) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
@@ -157,11 +168,12 @@ class Scorer:
         logits = self.packed_pass(self.prefix_pass(image_embeds), b).float()
         log_probs = torch.log_softmax(logits, dim=-1)
         seq_lp, clear = {}, None
-        for block, sl in zip(self.packed.blocks, self.packed.read_slices, strict=True):
+        for block, (row, reads) in zip(self.packed.blocks, self.packed.block_reads, strict=True):
+            reads = reads.to(self.device)
             if block.tree is None:
-                clear = logits[:, sl.start, block.clear_token]
+                clear = logits[:, row, reads[0], block.clear_token]
             else:
-                seq_lp[block.task] = block.tree.sequence_log_probs(log_probs[:, sl])
+                seq_lp[block.task] = block.tree.sequence_log_probs(log_probs[:, row, reads])
         return seq_lp, clear
 
     def distributions(self, pixel_values: torch.Tensor) -> tuple[dict[str, np.ndarray], np.ndarray]:

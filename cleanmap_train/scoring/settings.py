@@ -36,6 +36,8 @@ class ScoringConfig:
         dtype: ``auto`` keeps the model's own dtypes; ``float32`` / ``bfloat16`` / ``float16``
             cast the whole model (``float32`` for parity checks).
         device: ``auto`` (cuda if available, else cpu), ``cpu``, ``cuda`` or ``cuda:N``.
+        prompt_rows: rows per image the prompts are packed into after the shared prefix; 0 picks
+            it from a FLOP estimate (1 for a wide LLM, more for a thin one; see ``packing``).
     """
 
     factors_set: str | tuple[str, ...] = "all"
@@ -45,6 +47,7 @@ class ScoringConfig:
     batch_size: int = 8
     dtype: Literal["auto", "float32", "bfloat16", "float16"] = "auto"
     device: str = "auto"
+    prompt_rows: int = 0
 
     def __post_init__(self) -> None:
         keys = resolve_factor_set(self.factors_set)  # raises on unknown set names / keys
@@ -59,6 +62,8 @@ class ScoringConfig:
             raise ValueError(f"batch_size must be an integer >= 1, got {self.batch_size!r}")
         if self.dtype not in DTYPES:
             raise ValueError(f"dtype must be one of {DTYPES}, got {self.dtype!r}")
+        if isinstance(self.prompt_rows, bool) or not isinstance(self.prompt_rows, int) or self.prompt_rows < 0:
+            raise ValueError(f"prompt_rows must be an integer >= 0 (0 = automatic), got {self.prompt_rows!r}")
         if not (self.device in ("auto", "cpu", "cuda") or self.device.startswith("cuda:")):
             raise ValueError(f"device must be auto, cpu, cuda or cuda:N, got {self.device!r}")
 

@@ -64,6 +64,12 @@ def peak_rss_mib() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # Linux reports KiB
 
 
+def cpu_seconds() -> float:
+    """User + system CPU time of this process so far (a load-independent cost figure)."""
+    usage = resource.getrusage(resource.RUSAGE_SELF)
+    return usage.ru_utime + usage.ru_stime
+
+
 @contextlib.contextmanager
 def full_parameters(accelerator: Accelerator, model):
     """Gather FSDP-sharded parameters for saving; a no-op for every other setup."""
@@ -223,6 +229,8 @@ class _Run:
         bar = tqdm(total=self.total_steps, initial=st.global_step, desc="train", dynamic_ncols=True,
                    disable=not (self.is_main and run.progress_bar))
         start_step, samples, t0 = st.global_step, 0, time.perf_counter()
+        side_seconds = {"eval": 0.0, "checkpoint": 0.0, "cpu": 0.0}  # excluded from the training throughput
+        c0 = cpu_seconds()
         last_log, eval_metrics = {}, {}
         self.model.train()
         while st.global_step < self.total_steps:
@@ -249,24 +257,36 @@ class _Run:
                 step, done = st.global_step, st.global_step >= self.total_steps
                 do_eval = done or (run.eval_steps is not None and step % run.eval_steps == 0)
                 if do_eval:
+                    t_side, c_side = time.perf_counter(), cpu_seconds()
                     eval_metrics = self._evaluate()
+                    side_seconds["eval"] += time.perf_counter() - t_side
+                    side_seconds["cpu"] += cpu_seconds() - c_side
                 if do_eval or done or step % run.logging_steps == 0:
                     last_log = self._log(eval_metrics if do_eval else None)
                     bar.set_postfix(loss=f"{last_log['loss']:.4f}")
                 if run.save_steps is not None and step % run.save_steps == 0:
+                    t_side, c_side = time.perf_counter(), cpu_seconds()
                     self._save_checkpoint()
+                    side_seconds["checkpoint"] += time.perf_counter() - t_side
+                    side_seconds["cpu"] += cpu_seconds() - c_side
                 if done:
                     break
             else:
                 st.epoch, st.batches_in_epoch = st.epoch + 1, 0
         bar.close()
-        seconds = time.perf_counter() - t0
+        loop_seconds = time.perf_counter() - t0
+        seconds = loop_seconds - side_seconds["eval"] - side_seconds["checkpoint"]  # training steps only
+        train_cpu = cpu_seconds() - c0 - side_seconds["cpu"]
         final = self._save_final()
         steps_run = st.global_step - start_step
-        summary = {"steps": steps_run, "seconds": round(seconds, 3),
-                   "steps_per_second": steps_run / seconds if seconds else 0.0,
-                   "samples_per_second": samples / seconds if seconds else 0.0,
-                   "peak_rss_mib": round(peak_rss_mib(), 1), "train_examples": len(self.train_set),
+        summary = {"steps": steps_run, "train_seconds": round(seconds, 3), "loop_seconds": round(loop_seconds, 3),
+                   "eval_seconds": round(side_seconds["eval"], 3),
+                   "checkpoint_seconds": round(side_seconds["checkpoint"], 3),
+                   "train_cpu_seconds": round(train_cpu, 3),
+                   "steps_per_second": steps_run / seconds if seconds > 0 else 0.0,
+                   "samples_per_second": samples / seconds if seconds > 0 else 0.0,
+                   "peak_rss_mib": round(peak_rss_mib(), 1), "process_cpu_seconds": round(cpu_seconds(), 1),
+                   "train_examples": len(self.train_set),
                    "eval_examples": len(self.eval_set), "last_log": last_log, "resumed_from": str(self.checkpoint or "")}
         if torch.cuda.is_available():
             summary["peak_gpu_memory_mib"] = round(torch.cuda.max_memory_allocated() / 2**20, 1)

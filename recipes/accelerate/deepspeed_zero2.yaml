@@ -6,7 +6,7 @@
 # cleanmap_train.train.checkpoint applies to plain DDP); checkpoint-N/model/ is the same.
 compute_environment: LOCAL_MACHINE   # not a cloud launcher
 distributed_type: DEEPSPEED          # DeepSpeed engine
-deepspeed_config:
+deepspeed_config:                  # DeepSpeed plugin settings
   zero_stage: 2                      # shard optimizer states + gradients across GPUs
   gradient_accumulation_steps: 1     # must equal the recipe's run.gradient_accumulation_steps
   gradient_clipping: 1.0             # must equal the recipe's optim.max_grad_norm

@@ -7,7 +7,7 @@
 # the GPUs and bf16 autocast still runs the matmuls in bf16.
 compute_environment: LOCAL_MACHINE   # not a cloud launcher
 distributed_type: FSDP               # fully sharded data parallel
-fsdp_config:
+fsdp_config:                       # FSDP plugin settings
   fsdp_version: 1                                  # FSDP1 API (torch.distributed.fsdp)
   fsdp_auto_wrap_policy: TRANSFORMER_BASED_WRAP    # one FSDP unit per transformer block
   fsdp_transformer_layer_cls_to_wrap: LlamaDecoderLayer  # the LLaMA block class

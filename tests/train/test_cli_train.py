@@ -1,0 +1,72 @@
+"""The real entry points: ``cleanmap train``, ``accelerate launch -m cleanmap_train.train``, ``cleanmap model info``."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from cleanmap_train.cli import main
+from cleanmap_train.model import CleanMapModel
+from cleanmap_train.train.trackers import read_metrics
+
+ROOT = Path(__file__).resolve().parents[2]
+TINY = ROOT / "recipes" / "tiny_cpu.yaml"
+# shrink the tiny CPU recipe to a few seconds: 64 px images, small batches, 2 held-out rows
+SMALL = ["model.overrides.vision.image_size=64", "run.batch_size=4", "data.eval_max_rows=2",
+         "run.eval_batch_size=4", "run.logging_steps=1", "run.progress_bar=false", "data.tasks=[visibility]"]
+
+
+@pytest.mark.slow
+def test_cleanmap_train_then_accelerate_launch_resume(tmp_path, dataset_dir, capsys):
+    out = tmp_path / "run"
+    rc = main(["train", "--config", str(TINY), "--data", str(dataset_dir), "--output-dir", str(out),
+               "--max-steps", "2", *SMALL, "run.save_steps=1", "run.save_total_limit=2",
+               "tracking.report_to=[tensorboard, wandb]"])
+    assert rc == 0
+    printed = capsys.readouterr().out
+    assert "trained 2/2 steps" in printed and "held-out: eval_loss=" in printed
+    assert [r["step"] for r in read_metrics(out / "metrics.jsonl")] == [1, 2]
+    assert sorted(p.name for p in out.glob("checkpoint-*")) == ["checkpoint-1", "checkpoint-2"]
+    assert list((out / "logs").rglob("events.out.tfevents.*")), "tensorboard wrote no events"
+    assert list(out.rglob("offline-run-*")), "wandb did not write an offline run"
+    assert CleanMapModel.from_pretrained(out / "final").num_image_tokens == 1
+    # the same arguments through accelerate, resuming checkpoint-1 into a new output directory
+    out2 = tmp_path / "resumed"
+    env = dict(os.environ, WANDB_MODE="offline", HF_HUB_OFFLINE="1", OMP_NUM_THREADS="1")
+    cmd = [sys.executable, "-m", "accelerate.commands.launch", "--cpu", "--num_processes", "1",
+           "--num_machines", "1", "--mixed_precision", "no", "--dynamo_backend", "no",
+           "-m", "cleanmap_train.train", "--config", str(TINY), "--data", str(dataset_dir),
+           "--output-dir", str(out2), "--max-steps", "2", "--resume", str(out / "checkpoint-1"), *SMALL,
+           "tracking.report_to=[]"]
+    proc = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "trained 2/2 steps" in proc.stdout
+    summary = json.loads((out2 / "train_summary.json").read_text())
+    assert summary["steps"] == 1 and summary["resumed_from"].endswith("checkpoint-1")
+    assert (out2 / "final" / "config.json").is_file()
+
+
+def test_cli_errors_are_one_line_usage_errors(tmp_path, dataset_dir, capsys):
+    assert main(["train", "--config", str(TINY), "--data", str(dataset_dir), "run.max_stepz=3"]) == 2
+    assert "run.max_stepz: unknown key" in capsys.readouterr().err
+    assert main(["train", "--config", str(TINY), "--data", str(tmp_path / "missing")]) == 2
+    assert "no such dataset directory" in capsys.readouterr().err
+    assert main(["train", "--config", str(tmp_path / "none.yaml")]) == 2
+    assert "no such config file" in capsys.readouterr().err
+    assert main(["train", "--config", str(TINY), "--data", str(dataset_dir), "--output-dir", str(tmp_path / "o"),
+                 "--resume"]) == 2
+    assert "no checkpoint-N directory" in capsys.readouterr().err
+
+
+def test_model_info_reports_the_paper_memory(tmp_path, capsys):
+    assert main(["model", "info", "--arch", "paper", "--json", str(tmp_path / "m.json")]) == 0
+    text = capsys.readouterr().out
+    assert "| trainable parameters | 56.6 M |" in text and "fits a 24 GiB card | yes" in text
+    est = json.loads((tmp_path / "m.json").read_text())
+    assert est["llm_params"] == 6_738_415_616 and est["num_image_tokens"] == 256
+    assert main(["model", "info", "--arch", "nope"]) == 2

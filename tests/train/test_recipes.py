@@ -1,0 +1,115 @@
+"""Every recipe and accelerate config loads and validates; schedule and optimiser groups follow SPEC 6."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import pytest
+import torch
+import yaml
+from accelerate.commands.config.config_args import ClusterConfig
+
+from cleanmap_train.config import ConfigError
+from cleanmap_train.model import load_architecture
+from cleanmap_train.train import expand_tasks, load_recipe
+from cleanmap_train.train.optim import build_scheduler, param_groups, warmup_steps
+from cleanmap_train.train.recipe import OptimSection
+
+RECIPES = Path(__file__).resolve().parents[2] / "recipes"
+#: the recipes of ``cleanmap train`` (other recipes in recipes/, e.g. distillation, belong to their commands)
+TRAIN_RECIPES = [RECIPES / "paper_eva_g_llama2_7b_lora.yaml", RECIPES / "tiny_cpu.yaml"]
+ACCELERATE = sorted((RECIPES / "accelerate").glob("*.yaml"))
+
+
+def _check_documented(path: Path, command: str) -> None:
+    lines = path.read_text().splitlines()
+    assert lines[0].startswith("#"), f"{path.name}: must open with a comment"
+    header = "\n".join(line for line in lines if line.startswith("#"))
+    assert command in header, f"{path.name}: the header must show the command ({command})"
+    for n, line in enumerate(lines, 1):
+        body = line.split("#", 1)[0]
+        if body.strip() and ":" in body and not body.strip().startswith("-"):
+            assert "#" in line, f"{path.name}:{n}: key without a comment: {line.strip()}"
+
+
+def test_recipe_files_exist():
+    assert all(p.is_file() for p in TRAIN_RECIPES)
+    assert {p.name for p in ACCELERATE} >= {"single_gpu.yaml", "ddp_8gpu.yaml", "deepspeed_zero2.yaml", "fsdp.yaml"}
+
+
+@pytest.mark.parametrize("path", TRAIN_RECIPES, ids=lambda p: p.name)
+def test_training_recipe_loads_strictly(path):
+    recipe = load_recipe(path)
+    _check_documented(path, "cleanmap_train.train" if "paper" in path.name else "cleanmap train")
+    expand_tasks(recipe.data.tasks)
+    cfg = load_architecture(recipe.model.architecture, recipe.model.overrides)
+    assert cfg.model_type == "cleanmap_mllm"
+
+
+def test_paper_recipe_has_the_papers_settings():
+    r = load_recipe(RECIPES / "paper_eva_g_llama2_7b_lora.yaml")
+    assert (r.optim.lr, r.optim.warmup_ratio, r.optim.schedule) == (1e-5, 0.05, "cosine")
+    assert (r.run.num_epochs, r.run.batch_size, r.run.mixed_precision) == (20, 1, "bf16")
+    assert r.model.init == "pretrained"
+    cfg = load_architecture(r.model.architecture, r.model.overrides)
+    assert cfg.vision.frozen and cfg.vision.image_size == 448 and cfg.lora.modules_to_save == []
+    assert (cfg.lora.r, cfg.lora.alpha, cfg.lora.dropout, cfg.lora.target_modules) == (64, 16, 0.05, ["q_proj", "v_proj"])
+    assert "wandb" in r.tracking.report_to
+
+
+def test_tiny_recipe_trains_what_is_random():
+    r = load_recipe(RECIPES / "tiny_cpu.yaml")
+    cfg = load_architecture(r.model.architecture, r.model.overrides)
+    assert not cfg.vision.frozen and cfg.lora.modules_to_save == ["embed_tokens", "lm_head"]
+    assert r.model.init == "random" and r.run.max_steps is not None
+
+
+@pytest.mark.parametrize("path", ACCELERATE, ids=lambda p: p.name)
+def test_accelerate_config_validates(path):
+    cfg = ClusterConfig.from_yaml_file(str(path))  # accelerate rejects unknown keys
+    _check_documented(path, "accelerate launch")
+    assert cfg.mixed_precision == "bf16"
+    assert cfg.num_processes == (1 if "single" in path.name else 8)
+    assert yaml.safe_load(path.read_text())["distributed_type"] in ("NO", "MULTI_GPU", "DEEPSPEED", "FSDP")
+
+
+def test_recipe_errors_name_the_key(tmp_path):
+    with pytest.raises(ConfigError, match=r"tiny_cpu\.yaml: run\.max_stepz: unknown key"):
+        load_recipe(RECIPES / "tiny_cpu.yaml", ["run.max_stepz=3"])
+    with pytest.raises(ConfigError, match="run.batch_size: expected an integer"):
+        load_recipe(RECIPES / "tiny_cpu.yaml", ["run.batch_size=big"])
+    with pytest.raises(ConfigError, match="unknown task 'fgo'"):
+        load_recipe(RECIPES / "tiny_cpu.yaml", ["data.tasks=[fgo]"])
+    with pytest.raises(ConfigError, match="no such config file"):
+        load_recipe(tmp_path / "none.yaml")
+    assert expand_tasks(["clear_day", "lane_clarity", "visibility"]) == (
+        "blur_day", "illumination", "degradation", "occlusion", "visibility", "lane_clarity")
+
+
+def test_warmup_spans_all_steps_then_cosine():
+    lin = torch.nn.Linear(2, 2)
+    opt = torch.optim.AdamW(lin.parameters(), lr=1e-5)
+    total = 200  # e.g. 20 epochs x 10 steps: warmup is 5% of all 200, not of one epoch
+    assert warmup_steps(total, 0.05) == 10
+    sched = build_scheduler(opt, OptimSection(lr=1e-5, warmup_ratio=0.05), total)
+    lrs = []
+    for _ in range(total):
+        lrs.append(sched.get_last_lr()[0])
+        opt.step()
+        sched.step()
+    assert lrs[0] == 0.0 and lrs[5] == pytest.approx(0.5e-5) and lrs[10] == pytest.approx(1e-5)
+    assert all(a >= b for a, b in zip(lrs[10:], lrs[11:]))  # no restart at epoch boundaries
+    mid = 10 + (total - 10) // 2
+    assert lrs[mid] == pytest.approx(1e-5 * 0.5 * (1 + math.cos(math.pi * (mid - 10) / (total - 10))))
+    assert sched.get_last_lr()[0] == pytest.approx(0.0, abs=1e-15)
+
+
+def test_no_weight_decay_on_biases_and_norms():
+    model = torch.nn.Sequential(torch.nn.Linear(4, 4), torch.nn.LayerNorm(4), torch.nn.Linear(4, 2))
+    model[2].weight.requires_grad_(False)
+    decay, plain = param_groups(model, 0.05)
+    assert decay["weight_decay"] == 0.05 and plain["weight_decay"] == 0.0
+    assert [p.shape for p in decay["params"]] == [torch.Size([4, 4])]
+    assert {id(p) for p in plain["params"]} == {id(model[0].bias), id(model[1].weight), id(model[1].bias),
+                                                id(model[2].bias)}
