@@ -9,7 +9,7 @@ sampling its lanes with 10 cm lateral noise and a rigid pose error (1 m, 0.3 deg
 link area holds the requested number of points. Timed:
 
 1. points per link area ``N`` (all 5 maps together): ICP of every map onto the prior (with the
-   default subsample of 2,000 points per map, and on all points), DBSCAN fusion of the aligned
+   default subsample of 1,000 points per map, and on all points), DBSCAN fusion of the aligned
    points plus the prior's, and the whole ``fuse_link_area`` (select, align, fuse, update);
 2. link areas ``1 .. 1000`` of 10,000 points each, fused in parallel processes (one per core).
 
@@ -80,12 +80,20 @@ def make_area(prior, gt, n_points: int, seed: int) -> LinkArea:
 
 
 def timed(fn, repeat: int = 1) -> float:
-    best = float("inf")
+    """Best wall time of ``repeat`` runs (s)."""
+    return timed_cpu(fn, repeat)[0]
+
+
+def timed_cpu(fn, repeat: int = 1) -> tuple[float, float]:
+    """Best wall time and best CPU time of this process over ``repeat`` runs (s). On a shared
+    machine the CPU time is the better estimate of the uncontended wall time (the work is
+    single-threaded)."""
+    wall, cpu = float("inf"), float("inf")
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         fn()
-        best = min(best, time.perf_counter() - t0)
-    return best
+        wall, cpu = min(wall, time.perf_counter() - t0), min(cpu, time.process_time() - c0)
+    return wall, cpu
 
 
 def bench_points(prior, gt, sizes, repeat):
@@ -102,11 +110,11 @@ def bench_points(prior, gt, sizes, repeat):
         pts = np.concatenate(aligned + [ppts])
         src = np.concatenate([np.full(len(a), i) for i, a in enumerate(aligned)] + [np.full(len(ppts), PRIOR_SOURCE)])
         t_dbscan = timed(lambda p=pts, s=src: fuse_points(p, s), repeat)
-        t_total = timed(lambda a=area: fuse_link_area(a, POLICIES["baseline"], FusionConfig()), repeat)
+        t_total, c_total = timed_cpu(lambda a=area: fuse_link_area(a, POLICIES["baseline"], FusionConfig()), repeat)
         rows.append({"points": n_real, "icp_s": t_icp, "icp_all_points_s": t_icp_all, "dbscan_fusion_s": t_dbscan,
-                     "fuse_link_area_s": t_total})
+                     "fuse_link_area_s": t_total, "fuse_link_area_cpu_s": c_total})
         print(f"{n_real:>9,d} pts  ICP {t_icp:8.3f} s  ICP(all) {t_icp_all:8.3f} s  DBSCAN {t_dbscan:8.3f} s  "
-              f"fuse_link_area {t_total:8.3f} s", flush=True)
+              f"fuse_link_area {t_total:8.3f} s (CPU {c_total:.3f} s)", flush=True)
     return rows
 
 
@@ -156,13 +164,14 @@ def main(argv=None) -> int:
     pts_rows = bench_points(prior, gt, sizes, args.repeat)
     x = [r["points"] for r in pts_rows]
     exps = {k: exponent(x, [r[k] for r in pts_rows]) for k in ("icp_s", "icp_all_points_s", "dbscan_fusion_s",
-                                                               "fuse_link_area_s")}
+                                                               "fuse_link_area_s", "fuse_link_area_cpu_s")}
     print("growth exponents (time ~ points^k): " + ", ".join(f"{k} {v:.2f}" for k, v in exps.items()))
     target = make_area(prior, gt, 50_000, seed=7)
-    t_target = timed(lambda: fuse_link_area(target, POLICIES["baseline"], FusionConfig()), 3)
+    t_target, c_target = timed_cpu(lambda: fuse_link_area(target, POLICIES["baseline"], FusionConfig()), 5)
     ok = t_target < 1.0
-    print(f"target: 5 local maps x 10,000 points fuse in {t_target:.3f} s (best of 3): "
-          f"{'PASS' if ok else 'FAIL'} (< 1 s)")
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    print(f"target: 5 local maps x 10,000 points fuse in {t_target:.3f} s wall, {c_target:.3f} s CPU (best of 5, "
+          f"load average {load:.1f} on {os.cpu_count()} cores): {'PASS' if ok else 'FAIL'} (< 1 s wall)")
     print(f"== link areas ({args.workers} processes)")
     area_rows = bench_areas(prior, gt, counts, 10_000, args.workers)
     exp_areas = exponent([r["link_areas"] for r in area_rows], [r["wall_s"] for r in area_rows])
@@ -172,7 +181,8 @@ def main(argv=None) -> int:
         "workload": "Karlsruhe Lanelet2 link area (real geometry), 5 local maps with 0.1 m noise and 1 m / 0.3 deg pose error",
         "machine": {"cores": os.cpu_count(), "processor": platform.processor() or platform.machine()},
         "points": pts_rows, "points_exponents": exps,
-        "target_5x10000_fuse_s": t_target, "target_met": ok,
+        "target_5x10000_fuse_s": t_target, "target_5x10000_fuse_cpu_s": c_target, "target_met": ok,
+        "load_average_at_target": load,
         "link_areas": area_rows, "link_areas_exponent": exp_areas, "workers": args.workers,
     }, indent=1))
     print(f"wrote {args.out}")

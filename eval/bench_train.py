@@ -54,16 +54,22 @@ def parse_args(argv=None):
     return p.parse_args(argv)
 
 
-def bare_loop(recipe, batches, steps: int) -> dict:
-    """Plain PyTorch over ``batches`` (an iterable of collated batches); the model as train() builds it."""
+def build_model(recipe):
+    """The model exactly as ``train(recipe)`` builds it (same seed, same architecture)."""
     from accelerate.utils import set_seed
 
     from cleanmap_train.model import CleanMapModel, load_architecture
-    from cleanmap_train.train.optim import build_optimizer, build_scheduler
 
     set_seed(recipe.run.seed)
-    model = CleanMapModel.from_config(load_architecture(recipe.model.architecture, recipe.model.overrides),
-                                      init=recipe.model.init)
+    return CleanMapModel.from_config(load_architecture(recipe.model.architecture, recipe.model.overrides),
+                                     init=recipe.model.init)
+
+
+def bare_loop(recipe, batches, steps: int) -> dict:
+    """Plain PyTorch over ``batches`` (an iterable of collated batches)."""
+    from cleanmap_train.train.optim import build_optimizer, build_scheduler
+
+    model = build_model(recipe)
     model.train()
     opt = build_optimizer(model, recipe.optim)
     sched = build_scheduler(opt, recipe.optim, steps)
@@ -76,7 +82,7 @@ def bare_loop(recipe, batches, steps: int) -> dict:
         opt.step()
         sched.step()
         opt.zero_grad(set_to_none=True)
-        losses.append(float(loss))
+        losses.append(loss.detach().item())
         done += 1
         if done == steps:
             break
@@ -89,7 +95,7 @@ def main(argv=None) -> int:
     torch.set_num_threads(args.threads)
     sys.path.insert(0, str(REPO))
     from cleanmap_train.train import load_recipe, train
-    from cleanmap_train.train.samples import EpochSampler, InstructionCollator
+    from cleanmap_train.train.samples import EpochSampler, InstructionCollator, training_sets
 
     tmp = Path(tempfile.mkdtemp(prefix="bench_train_"))
     data = args.data
@@ -111,16 +117,15 @@ def main(argv=None) -> int:
     loop = {"steps": s["steps"], "cpu_seconds": s["train_cpu_seconds"], "wall_seconds": s["train_seconds"],
             "eval_seconds": s["eval_seconds"], "last_logged_loss": result.last_log.get("loss")}
 
-    # the same batches: rebuild train()'s dataset and sampler order
-    from cleanmap_train.train.loop import _Run
-
-    probe = _Run(recipe, None)
-    collate = InstructionCollator(probe.raw_model.prompt_tokenizer)
-    sampler = EpochSampler(len(probe.train_set), recipe.run.seed)
-    loader = torch.utils.data.DataLoader(probe.train_set, batch_size=args.batch_size, sampler=sampler,
-                                         collate_fn=collate, generator=torch.Generator().manual_seed(recipe.run.seed))
+    # the same batches: train()'s example dataset, sampler order and collator
+    probe = build_model(recipe)
+    train_set, _ = training_sets(recipe.data, probe.image_transform)
+    loader = torch.utils.data.DataLoader(train_set, batch_size=args.batch_size,
+                                         sampler=EpochSampler(len(train_set), recipe.run.seed),
+                                         collate_fn=InstructionCollator(probe.prompt_tokenizer),
+                                         generator=torch.Generator().manual_seed(recipe.run.seed))
     bare = bare_loop(recipe, loader, args.steps)                      # (a) bare, loading included
-    pre = [b for _, b in zip(range(args.steps), loader)]
+    pre = [b for _, b in zip(range(args.steps), loader, strict=False)]
     bare_pre = bare_loop(recipe, pre, args.steps)                     # (c) bare, pre-collated
 
     overhead = loop["cpu_seconds"] / bare["cpu_seconds"] - 1.0

@@ -8,14 +8,9 @@ its share on its own device and the shards are merged into ``--out``.
 
 from __future__ import annotations
 
-import importlib
-import importlib.util
 from pathlib import Path
 
 from ..factors import FACTOR_SETS
-
-#: Packages that register further scorer model types (e.g. the distilled student) when imported.
-SCORER_PLUGINS: tuple[str, ...] = ("cleanmap_train.distill",)
 
 
 def register(sub) -> None:
@@ -43,12 +38,6 @@ def register(sub) -> None:
     p.set_defaults(func=run)
 
 
-def _import_plugins() -> None:
-    for name in SCORER_PLUGINS:
-        if importlib.util.find_spec(name) is not None:
-            importlib.import_module(name)
-
-
 def run(args) -> int:
     from accelerate import PartialState
 
@@ -74,7 +63,6 @@ def run(args) -> int:
         raise UsageError(str(e)) from None
     state = PartialState()
     device = str(state.device) if config.device == "auto" else config.device
-    _import_plugins()
     try:
         scorer = Scorer.from_pretrained(args.model, config=config, device=device)
     except (FileNotFoundError, ValueError) as e:

@@ -22,7 +22,8 @@ def register(sub) -> None:
     p.add_argument("--max-steps", type=int, help="optimizer steps (overrides run.max_steps)")
     p.add_argument("--data", type=Path, help="dataset saved with save_to_disk (overrides data.path)")
     p.add_argument("--resume", nargs="?", const=True, default=None, metavar="PATH",
-                   help="resume the latest checkpoint in the output directory, or the given checkpoint")
+                   help="resume the latest checkpoint in the output directory, or the given checkpoint "
+                        "(without PATH, put --resume after the key=value overrides)")
     p.add_argument("overrides", nargs="*", metavar="key=value", help="dotted recipe overrides, e.g. optim.lr=3e-4")
     p.set_defaults(func=run_train)
 

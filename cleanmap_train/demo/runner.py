@@ -5,12 +5,14 @@ the config sections it reads. After a stage succeeds a marker ``.stages/<name>.j
 those settings, the elapsed time and what the stage returned. A later run skips the stage when
 its marker and outputs exist, its recorded settings are unchanged and none of its dependencies
 ran again in this run; ``force`` redoes everything. Progress is written to ``log`` (stdout by
-default) as one line when a stage starts and one when it ends, with the elapsed time.
+default) as one line when a stage starts and one when it ends, with the elapsed wall-clock and
+CPU time (on a shared machine the CPU time is the better measure of the work done).
 """
 
 from __future__ import annotations
 
 import json
+import os
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -58,6 +60,12 @@ class StageContext:
 
     def say(self, text: str) -> None:
         print(f"   {text}", file=self.log, flush=True)
+
+
+def _cpu_seconds() -> float:
+    """User + system CPU time of this process and its finished children (worker pools)."""
+    t = os.times()
+    return t.user + t.system + t.children_user + t.children_system
 
 
 def _marker(out: Path, name: str) -> Path:
@@ -119,16 +127,18 @@ def run_stages(stages: Sequence[Stage], ctx: StageContext, *, force: bool = Fals
                                   "result": ctx.results.get(stage.name, {})}
             continue
         print(head, file=ctx.log, flush=True)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), _cpu_seconds()
         result = stage.run(ctx) or {}
-        seconds = time.perf_counter() - t0
+        seconds, cpu = time.perf_counter() - t0, _cpu_seconds() - c0
         ctx.results[stage.name] = result
         ran.add(stage.name)
-        marker = {"stage": stage.name, "seconds": round(seconds, 2), "finished": time.strftime("%Y-%m-%d %H:%M:%S"),
+        marker = {"stage": stage.name, "seconds": round(seconds, 2), "cpu_seconds": round(cpu, 2), "finished": time.strftime("%Y-%m-%d %H:%M:%S"),
                   "settings": section_dict(ctx.config, *stage.sections), "result": result}
         m = _marker(ctx.out, stage.name)
         m.parent.mkdir(parents=True, exist_ok=True)
         m.write_text(json.dumps(marker, indent=2) + "\n")
-        print(f"   done in {seconds:.1f} s (total {time.perf_counter() - total:.1f} s)", file=ctx.log, flush=True)
-        status[stage.name] = {"status": "ran", "seconds": round(seconds, 2), "result": result}
+        print(f"   done in {seconds:.1f} s, CPU time {cpu:.1f} s (total {time.perf_counter() - total:.1f} s)",
+              file=ctx.log, flush=True)
+        status[stage.name] = {"status": "ran", "seconds": round(seconds, 2), "cpu_seconds": round(cpu, 2),
+                              "result": result}
     return status

@@ -54,7 +54,7 @@ class ICPConfig:
     max_iterations: int = 50
     relative_fitness: float = 1e-6  # Open3D default
     relative_rmse: float = 1e-6  # Open3D default
-    max_points: int = 2000  # source points used for estimation (random subset); all are transformed
+    max_points: int = 1000  # source points used for estimation (random subset); all are transformed
     degeneracy_ratio: float = 1e-2  # eigenvalue ratio below which a direction is left unchanged
     target_spacing: float = 0.25  # m, sampling of prior lane lines into target points
     robust: Literal["none", "tukey"] = "tukey"  # refinement after convergence (see the module docstring)

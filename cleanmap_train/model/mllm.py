@@ -36,7 +36,14 @@ from transformers import AutoConfig, AutoModelForCausalLM
 from .configs import CleanMapConfig, config_from_dict
 from .projector import LinearProjector
 from .template import PromptTokenizer, load_tokenizer, prompt_segments
-from .vision import ImageTransform, create_tower, merge_adjacent_tokens, torch_dtype, tower_geometry, tower_tokens
+from .vision import (
+    ImageTransform,
+    create_tower,
+    merge_adjacent_tokens,
+    torch_dtype,
+    tower_geometry,
+    tower_tokens,
+)
 
 Init = Literal["random", "pretrained"]
 CONFIG_NAME = "config.json"

@@ -102,8 +102,7 @@ def load_tokenizer(template: TemplateConfig, llm_name_or_path: str | None,
         if not source:
             raise ValueError("template.tokenizer is 'llm' but llm.name_or_path is not set")
         tok = AutoTokenizer.from_pretrained(source)
-    pad_id = tok.convert_tokens_to_ids(template.pad_token)
-    if pad_id is None or pad_id == tok.unk_token_id and template.pad_token != tok.unk_token:
+    if template.pad_token not in tok.get_vocab():
         raise ValueError(f"template.pad_token {template.pad_token!r} is not in the tokenizer's vocabulary")
     tok.pad_token = template.pad_token
     if tok.bos_token_id is None or tok.eos_token_id is None:

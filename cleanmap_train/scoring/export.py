@@ -28,6 +28,7 @@ import torch
 from PIL import Image
 from safetensors.torch import save_file
 
+from ..config import to_dict
 from .loaders import CONFIG_NAME, MERGED_PROJECTOR, MLLM_MODEL_TYPE, load_scorer, open_mllm, read_model_config
 from .scorer import Scorer
 from .settings import ScoringConfig
@@ -144,6 +145,37 @@ def _probe_distributions(scorer: Scorer, images) -> tuple[dict, np.ndarray]:
     return scorer.distributions(scorer.pixel_values(images))
 
 
+def _write_and_verify(src: Path, out: Path, write, reference, parity_cfg: ScoringConfig, images, tolerance: float,
+                      device, report: dict, needs_tokenizer: bool = True) -> dict:
+    """Write the export with ``write(tmp)`` beside ``out``, open it the way users open it, score the
+    probe batch in float32 and compare with ``reference``; move it to ``out`` only if it passes."""
+    tmp = out.with_name(out.name + ".export-tmp")
+    shutil.rmtree(tmp, ignore_errors=True)
+    try:
+        write(tmp)
+        report["weights"] = _check_self_contained(tmp, needs_tokenizer=needs_tokenizer)
+        exported = _probe_distributions(load_scorer(tmp, parity_cfg, device=device), images)
+        deltas = {k: float(np.abs(exported[0][k] - reference[0][k]).max()) for k in reference[0]}
+        delta_c_l = float(np.abs(exported[1] - reference[1]).max())
+        max_p = max(deltas.values())
+        report["parity"] = {"probe": f"{len(images)} synthetic road-like images (probe_images, seed {PROBE_SEED})",
+                            "dtype": "float32", "tolerance": tolerance, "max_abs_delta_p": max_p,
+                            "max_abs_delta_c_l": delta_c_l, "per_factor": deltas,
+                            "passed": max(max_p, delta_c_l) <= tolerance}
+        if not report["parity"]["passed"]:
+            raise ExportParityError(f"export of {src} differs from the checkpoint on the probe batch: "
+                                    f"max |delta p| = {max_p:.3g}, |delta C_L| = {delta_c_l:.3g} "
+                                    f"> {tolerance:g}; nothing was written to {out}")
+        (tmp / EXPORT_INFO_NAME).write_text(json.dumps(report, indent=2) + "\n")
+        if out.exists():
+            shutil.rmtree(out)
+        tmp.rename(out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return report
+
+
 def export_checkpoint(checkpoint: str | Path, out: str | Path, *, merge_lora: bool = False,
                       scoring_config: ScoringConfig | None = None, overwrite: bool = False,
                       tolerance: float = PARITY_TOLERANCE, device: str | None = None) -> dict:
@@ -167,10 +199,12 @@ def export_checkpoint(checkpoint: str | Path, out: str | Path, *, merge_lora: bo
         raise ExportError(f"{out}: exists and is not empty (pass overwrite / --force to replace it)")
     config = scoring_config or ScoringConfig.for_directory(src)
     model_type = read_model_config(src)["model_type"]
-    if model_type != MLLM_MODEL_TYPE:  # e.g. a distilled student (cleanmap_student)
-        return _export_copy(src, out, model_type, config, merge_lora, tolerance, device)
-    parity_cfg = dataclasses.replace(config, factors_set="all", weights={}, dtype="float32")
+    report = {"checkpoint": str(src), "out": str(out), "model_type": model_type, "merge_lora": merge_lora,
+              "scoring_config": to_dict(config)}
     images = probe_images()
+    if model_type != MLLM_MODEL_TYPE:  # e.g. a distilled student (cleanmap_student)
+        return _export_copy(src, out, model_type, config, merge_lora, tolerance, device, images, report)
+    parity_cfg = dataclasses.replace(config, factors_set="all", weights={}, dtype="float32")
 
     model = open_mllm(src)
     if merge_lora and is_quantized(model.llm):
@@ -179,54 +213,26 @@ def export_checkpoint(checkpoint: str | Path, out: str | Path, *, merge_lora: bo
     if merge_lora and not hasattr(model.llm, "merge_and_unload"):
         raise ExportError(f"{src}: the LLM has no LoRA adapter to merge (already merged?)")
 
-    # 1. the reference: the checkpoint as it is, scored in float32. A float32 model is scored
-    # as loaded; any other is scored from a second copy, so the export keeps its own dtypes.
+    # the reference: the checkpoint as it is, scored in float32. A float32 model is scored as
+    # loaded; any other is scored from a second copy, so the export keeps its own dtypes.
     if all(p.dtype == torch.float32 for p in model.parameters()):
         reference = _probe_distributions(Scorer(model, parity_cfg, device=device), images)
     else:
         reference = _probe_distributions(Scorer(open_mllm(src), parity_cfg, device=device), images)
 
-    # 2. write the export beside ``out``
-    tmp = out.with_name(out.name + ".export-tmp")
-    shutil.rmtree(tmp, ignore_errors=True)
-    try:
+    def write(tmp: Path) -> None:
         if merge_lora:
             _save_merged(model, tmp)
         else:
             model.save_pretrained(tmp)
             _complete_weights(model, tmp)
-        del model
         config.save(tmp)
-        weight_files = _check_self_contained(tmp)
 
-        # 3. the export, opened the way users open it, scored in float32
-        exported = _probe_distributions(Scorer.from_pretrained(tmp, config=parity_cfg, device=device), images)
-        deltas = {k: float(np.abs(exported[0][k] - reference[0][k]).max()) for k in reference[0]}
-        delta_c_l = float(np.abs(exported[1] - reference[1]).max())
-        max_delta = max(max(deltas.values()), delta_c_l)
-        report = {
-            "checkpoint": str(src), "out": str(out), "merge_lora": merge_lora,
-            "weights": weight_files, "scoring_config": dataclasses.asdict(config),
-            "parity": {"probe": f"{len(images)} synthetic road-like images (probe_images, seed {PROBE_SEED})",
-                       "dtype": "float32", "tolerance": tolerance, "max_abs_delta_p": max(deltas.values()),
-                       "max_abs_delta_c_l": delta_c_l, "per_factor": deltas, "passed": max_delta <= tolerance},
-        }
-        if max_delta > tolerance:
-            raise ExportParityError(f"export of {src} differs from the checkpoint on the probe batch: "
-                                    f"max |delta p| = {max(deltas.values()):.3g}, |delta C_L| = {delta_c_l:.3g} "
-                                    f"> {tolerance:g}; nothing was written to {out}")
-        (tmp / EXPORT_INFO_NAME).write_text(json.dumps(report, indent=2) + "\n")
-        if out.exists():
-            shutil.rmtree(out)
-        tmp.rename(out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    return report
+    return _write_and_verify(src, out, write, reference, parity_cfg, images, tolerance, device, report)
 
 
 def _export_copy(src: Path, out: Path, model_type: str, config: ScoringConfig, merge_lora: bool,
-                 tolerance: float, device: str | None) -> dict:
+                 tolerance: float, device, images, report: dict) -> dict:
     """Export a model type whose ``save_pretrained`` directory is already self-contained (no
     referenced base weights, no adapter; e.g. the distilled student): copy it with the scoring
     config, open the copy with the loader registered for its ``model_type``, and check parity on
@@ -234,34 +240,11 @@ def _export_copy(src: Path, out: Path, model_type: str, config: ScoringConfig, m
     if merge_lora:
         raise ExportError(f"{src}: model_type {model_type!r} has no LoRA adapter to merge (export without --merge-lora)")
     parity_cfg = dataclasses.replace(config, weights={}, dtype="float32")
-    images = probe_images()
     reference = _probe_distributions(load_scorer(src, parity_cfg, device=device), images)
-    tmp = out.with_name(out.name + ".export-tmp")
-    shutil.rmtree(tmp, ignore_errors=True)
-    try:
+
+    def write(tmp: Path) -> None:
         shutil.copytree(src, tmp, ignore=shutil.ignore_patterns(EXPORT_INFO_NAME))
         config.save(tmp)
-        weight_files = _check_self_contained(tmp, needs_tokenizer=False)
-        exported = _probe_distributions(load_scorer(tmp, parity_cfg, device=device), images)
-        deltas = {k: float(np.abs(exported[0][k] - reference[0][k]).max()) for k in reference[0]}
-        delta_c_l = float(np.abs(exported[1] - reference[1]).max())
-        passed = max(max(deltas.values()), delta_c_l) <= tolerance
-        report = {
-            "checkpoint": str(src), "out": str(out), "model_type": model_type, "merge_lora": False,
-            "weights": weight_files, "scoring_config": dataclasses.asdict(config),
-            "parity": {"probe": f"{len(images)} synthetic road-like images (probe_images, seed {PROBE_SEED})",
-                       "dtype": "float32", "tolerance": tolerance, "max_abs_delta_p": max(deltas.values()),
-                       "max_abs_delta_c_l": delta_c_l, "per_factor": deltas, "passed": passed},
-        }
-        if not passed:
-            raise ExportParityError(f"export of {src} differs from the checkpoint on the probe batch: "
-                                    f"max |delta p| = {max(deltas.values()):.3g}, |delta C_L| = {delta_c_l:.3g} "
-                                    f"> {tolerance:g}; nothing was written to {out}")
-        (tmp / EXPORT_INFO_NAME).write_text(json.dumps(report, indent=2) + "\n")
-        if out.exists():
-            shutil.rmtree(out)
-        tmp.rename(out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    return report
+
+    return _write_and_verify(src, out, write, reference, parity_cfg, images, tolerance, device, report,
+                             needs_tokenizer=False)

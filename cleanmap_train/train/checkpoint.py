@@ -82,7 +82,7 @@ def make_state_hooks(accelerator):
     """accelerate save/load pre-hooks that keep only trained parameters and buffers in the state."""
 
     def save_hook(models, weights, output_dir):
-        for i, (model, state) in enumerate(zip(models, weights)):
+        for i, (model, state) in enumerate(zip(models, weights, strict=False)):
             frozen = frozen_parameter_names(model)
             weights[i] = {k: v for k, v in state.items() if k not in frozen}
 

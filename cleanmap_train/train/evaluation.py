@@ -107,12 +107,12 @@ def evaluate(model, prompt_tokenizer: PromptTokenizer, dataset, batch_size: int,
             cand = cand[[rows.index(j) for j in sel]]
             if kind == "score":
                 expected = confidence.expected_score(confidence.score_distribution(cand.double()))
-                for e, j in zip(expected.tolist(), sel):
+                for e, j in zip(expected.tolist(), sel, strict=True):
                     t = tasks.index(items[j]["task"])
                     sums[t, 2] += weight[j] * abs(e - float(items[j]["answer"]))
                     sums[t, 3] += weight[j]
             else:
-                for c, j in zip(cand.argmax(-1).tolist(), sel):
+                for c, j in zip(cand.argmax(-1).tolist(), sel, strict=True):
                     t = tasks.index("lane_clarity")
                     sums[t, 4] += weight[j] * float(candidates[c] == items[j]["answer"])
                     sums[t, 5] += weight[j]

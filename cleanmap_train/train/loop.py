@@ -31,8 +31,8 @@ from ..model import CleanMapModel, load_architecture
 from .checkpoint import TrainerState, commit_checkpoint, make_state_hooks, resolve_resume, rotate_checkpoints
 from .evaluation import evaluate
 from .optim import build_optimizer, build_scheduler
-from .recipe import TrainRecipe, expand_tasks
-from .samples import EpochSampler, InstructionCollator, TaskExampleDataset, build_examples, load_splits
+from .recipe import TrainRecipe
+from .samples import EpochSampler, InstructionCollator, training_sets
 from .trackers import MetricsLog, flat_config, tracker_init_kwargs
 
 SUMMARY_NAME = "train_summary.json"
@@ -139,16 +139,7 @@ class _Run:
         self.window = torch.tensor(restored, dtype=torch.float64, device=self.accelerator.device)
 
     def _build_data(self, model: CleanMapModel) -> None:
-        d = self.recipe.data
-        tasks = expand_tasks(d.tasks)
-        train_ds, eval_ds = load_splits(d.path, d.train_split, d.eval_split, d.eval_fraction, d.split_seed)
-        src = str(d.path)
-        self.train_set = TaskExampleDataset(
-            train_ds, build_examples(train_ds, tasks, f"{src} (train)", d.max_train_rows), model.image_transform,
-            f"{src} (train)")
-        self.eval_set = TaskExampleDataset(
-            eval_ds, build_examples(eval_ds, tasks, f"{src} (held-out)", d.eval_max_rows), model.image_transform,
-            f"{src} (held-out)")
+        self.train_set, self.eval_set = training_sets(self.recipe.data, model.image_transform)
         self._make_loader(InstructionCollator(model.prompt_tokenizer))
 
     def _make_loader(self, collate_fn) -> None:

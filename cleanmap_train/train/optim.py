@@ -14,6 +14,7 @@ from transformers import get_scheduler
 
 from .recipe import OptimSection
 
+
 def param_groups(model: nn.Module, weight_decay: float) -> list[dict]:
     """Two AdamW groups over the trainable parameters: with and without weight decay.
 

@@ -136,3 +136,17 @@ def load_splits(path: str | Path, train_split: str, eval_split: str | None, eval
         raise ValueError(f"data {p}: {len(ds)} rows; need at least 2 to hold some out")
     parts = ds.train_test_split(test_size=eval_fraction, seed=split_seed, shuffle=True)
     return parts["train"], parts["test"]
+
+
+def training_sets(data, image_transform) -> tuple[TaskExampleDataset, TaskExampleDataset]:
+    """(train, held-out) example datasets of a recipe's ``data`` section (a :class:`DataSection`)."""
+    from .recipe import expand_tasks
+
+    tasks = expand_tasks(data.tasks)
+    train_ds, eval_ds = load_splits(data.path, data.train_split, data.eval_split, data.eval_fraction, data.split_seed)
+    src = str(data.path)
+    train_set = TaskExampleDataset(train_ds, build_examples(train_ds, tasks, f"{src} (train)", data.max_train_rows),
+                                   image_transform, f"{src} (train)")
+    eval_set = TaskExampleDataset(eval_ds, build_examples(eval_ds, tasks, f"{src} (held-out)", data.eval_max_rows),
+                                  image_transform, f"{src} (held-out)")
+    return train_set, eval_set

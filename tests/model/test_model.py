@@ -212,3 +212,15 @@ def test_paper_memory_estimate_counts():
     assert est.trainable_params == est.lora_params + est.projector_params
     assert 15 * GIB < est.total_bytes < 24 * GIB  # fits a 24 GiB RTX 3090 in bf16, batch 1
     assert memory_estimate(load_architecture("paper"), gradient_checkpointing=True).activation_bytes < est.activation_bytes
+
+
+def test_pad_token_must_exist_and_differ_from_eos():
+    from cleanmap_train.model import TemplateConfig
+    from cleanmap_train.model.template import load_tokenizer
+
+    with pytest.raises(ValueError, match="must differ from EOS"):
+        load_tokenizer(TemplateConfig(tokenizer="tiny", pad_token="</s>"), None)
+    with pytest.raises(ValueError, match="not a tiny-tokenizer special token"):
+        load_tokenizer(TemplateConfig(tokenizer="tiny", pad_token="<zzz>"), None)
+    with pytest.raises(ValueError, match="llm.name_or_path is not set"):
+        load_tokenizer(TemplateConfig(tokenizer="llm"), None)

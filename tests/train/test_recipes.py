@@ -99,7 +99,7 @@ def test_warmup_spans_all_steps_then_cosine():
         opt.step()
         sched.step()
     assert lrs[0] == 0.0 and lrs[5] == pytest.approx(0.5e-5) and lrs[10] == pytest.approx(1e-5)
-    assert all(a >= b for a, b in zip(lrs[10:], lrs[11:]))  # no restart at epoch boundaries
+    assert all(a >= b for a, b in zip(lrs[10:], lrs[11:], strict=False))  # no restart at epoch boundaries
     mid = 10 + (total - 10) // 2
     assert lrs[mid] == pytest.approx(1e-5 * 0.5 * (1 + math.cos(math.pi * (mid - 10) / (total - 10))))
     assert sched.get_last_lr()[0] == pytest.approx(0.0, abs=1e-15)
