@@ -33,23 +33,26 @@ from pathlib import Path
 import torch
 
 REPO = Path(__file__).resolve().parents[1]
-#: Architectures timed: a shipped name plus dotted overrides (random weights).
+#: Architectures timed: a shipped name plus dotted overrides (random weights), and the default
+#: images per batch / timed repeats (the larger model gets fewer: a CPU minute per method run).
 MODELS = {
-    "tiny": ("tiny", {}),
+    "tiny": ("tiny", {}, 8, 3),
     # the paper's token layout (448 px -> 1024 patches -> 256 merged image tokens, so the shared
     # prefix outweighs each prompt's suffix as with EVA-g + LLaMA-2-7B) on a CPU-sized LLM
     "paper_layout": ("tiny", {"vision.image_size": 448, "vision.timm_kwargs": {"img_size": 448},
                               "llm.config.hidden_size": 512, "llm.config.intermediate_size": 1408,
                               "llm.config.num_hidden_layers": 8, "llm.config.num_attention_heads": 8,
-                              "llm.config.num_key_value_heads": 8, "llm.config.max_position_embeddings": 2048}),
+                              "llm.config.num_key_value_heads": 8, "llm.config.max_position_embeddings": 2048},
+                     2, 1),
 }
 
 
 def parse_args(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--models", nargs="+", default=list(MODELS), choices=list(MODELS))
-    p.add_argument("--images", type=int, default=8, help="images per batch (real photos from fixtures/)")
-    p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--images", type=int, default=None,
+                   help="images per batch, real photos from fixtures/ (default: per model, 8 tiny / 2 paper_layout)")
+    p.add_argument("--repeats", type=int, default=None, help="timed runs after the warm-up (default: per model)")
     p.add_argument("--threads", type=int, default=1,
                    help="torch CPU threads (default 1: with --clock cpu, CPU seconds = compute time)")
     p.add_argument("--clock", choices=tuple(CLOCKS), default="cpu",
@@ -85,12 +88,13 @@ def timed(fn, repeats: int) -> float:
 
 
 def bench_model(name: str, images, repeats: int) -> dict:
+    """Time (a), (b), (c) and the floor of (c) for one architecture on one batch of ``images``."""
     from cleanmap_train.factors import FACTORS, LANE_CLARITY_PROMPT, PROMPT_ORDER
     from cleanmap_train.model import CleanMapModel, load_architecture
     from cleanmap_train.scoring import Scorer, ScoringConfig
     from cleanmap_train.scoring.baselines import first_token_logits, generate_and_parse
 
-    arch, overrides = MODELS[name]
+    arch, overrides = MODELS[name][:2]
     torch.manual_seed(0)
     model = CleanMapModel.from_config(load_architecture(arch, overrides=overrides or None), init="random").eval()
     scorer = Scorer(model, ScoringConfig(batch_size=len(images), device="cpu"))
@@ -123,7 +127,8 @@ def bench_model(name: str, images, repeats: int) -> dict:
         "model": name, "architecture": arch, "overrides": overrides,
         "parameters_m": round(sum(p.numel() for p in model.parameters()) / 1e6, 2),
         "image_tokens": model.num_image_tokens, "prefix_tokens": len(scorer.prefix_ids) + model.num_image_tokens,
-        "packed_tokens": scorer.packed.length, "prompts": len(prompts), "images": n,
+        "packed_tokens": scorer.packed.length, "packed_rows": scorer.packed.rows, "prompts": len(prompts),
+        "images": n, "repeats": repeats,
         "seconds": t, "images_per_s": {k: n / v for k, v in t.items()},
         "floor_seconds": {**floor, "total": floor_total},
         "ratios": {"c_vs_a_speedup": t["a_generate_and_parse"] / t["c_scorer"],
@@ -150,16 +155,21 @@ def main(argv=None) -> int:
     args = parse_args(argv)
     CLOCK = args.clock
     torch.set_num_threads(args.threads)
-    images, ids = load_images(args.images)
-    results = [bench_model(m, images, args.repeats) for m in args.models]
+    results, used = [], {}
+    for m in args.models:
+        n = args.images or MODELS[m][2]
+        images, ids = load_images(n)
+        used[m] = ids
+        results.append(bench_model(m, images, args.repeats or MODELS[m][3]))
     report = {
-        "data": f"{len(images)} real road photos from fixtures/real_images: {ids}",
+        "data": "real road photos from fixtures/real_images (pixel values computed once, decoding not timed): "
+                + "; ".join(f"{m}: {ids}" for m, ids in used.items()),
         "note": f"random-weight models; {args.clock} seconds on this machine ({torch.get_num_threads()} torch "
                 "thread(s)), not the paper's",
         "clock": args.clock,
         "machine": {"platform": platform.platform(), "processor": platform.processor(),
                     "torch": torch.__version__, "threads": torch.get_num_threads()},
-        "repeats": args.repeats, "results": results,
+        "results": results,
     }
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(report, indent=2) + "\n")

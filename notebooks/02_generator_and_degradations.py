@@ -23,6 +23,7 @@
 N_IMAGES = 64        # images of the small dataset whose labels are summarised below
 IMAGE_SIZE = 128     # the tiny CPU recipe's input size
 SHEET_SIZE = 112     # cell size of the operator contact sheet
+PER_QUALITY = 4      # images per quality level
 SEED = 0
 
 # %%
@@ -120,7 +121,7 @@ plt.axis("off");
 # %%
 rows = []
 for q in (1.0, 0.75, 0.5, 0.25, 0.0):
-    d = sample_at_quality(q, 4, seed=SEED, image_size=IMAGE_SIZE)
+    d = sample_at_quality(q, PER_QUALITY, seed=SEED, image_size=IMAGE_SIZE)
     rows.append((q, d, float(np.nanmean(label_confidences(d)["dpcs"]))))
 show([decode(d[0]) for _, d, _ in rows], [f"quality {q:.2f}: label DPCS {c:.1f}" for q, _, c in rows])
 means = [c for _, _, c in rows]

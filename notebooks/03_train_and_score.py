@@ -25,11 +25,13 @@ N_TRAIN = 600        # training images
 N_HELDOUT = 120      # held-out images (another seed)
 MAX_STEPS = 150      # optimizer steps (batch 32 of (image, task) examples)
 IMAGE_SIZE = 128     # the tiny_conv input size
+EVAL_ROWS = 60       # held-out rows the training loop evaluates at the end (x 6 tasks x 11 answers)
 OUT = "runs/notebooks/03_tiny"
 
 # %%
 import json
 import shutil
+import time
 from pathlib import Path
 
 import datasets
@@ -62,13 +64,14 @@ heldout.save_to_disk(str(out / "heldout_data"))
 
 # %%
 overrides = [f"data.path={out / 'train_data'}", f"run.output_dir={out / 'train'}", f"run.max_steps={MAX_STEPS}",
-             "run.save_steps=null", "tracking.report_to=[]", "run.progress_bar=false"]
+             f"data.eval_max_rows={EVAL_ROWS}", "run.save_steps=null", "tracking.report_to=[]", "run.progress_bar=false"]
 if IMAGE_SIZE != 128:
     overrides.append(f"model.overrides.vision.image_size={IMAGE_SIZE}")
 recipe = load_recipe(resolve_path("recipes/tiny_cpu.yaml"), overrides)
 print("tasks:", recipe.data.tasks, "| trainable: tower frozen =", recipe.model.overrides["vision"]["frozen"])
+t0 = time.perf_counter()
 result = train(recipe)
-print(f"{result.global_step} steps in {result.summary['seconds']:.0f} s; held-out monitor:",
+print(f"{result.global_step} steps in {time.perf_counter() - t0:.0f} s; held-out monitor:",
       {k: round(v, 3) for k, v in result.eval_metrics.items() if isinstance(v, float)})
 assert result.global_step == MAX_STEPS and (result.final_dir / "config.json").is_file()
 

@@ -18,7 +18,15 @@ import pytest
 
 from cleanmap_train.cli import main
 from cleanmap_train.config import ConfigError, from_dict
-from cleanmap_train.demo import DemoConfig, ReplayConfidence, Stage, StageContext, load_demo_config, run_demo, run_stages
+from cleanmap_train.demo import (
+    DemoConfig,
+    ReplayConfidence,
+    Stage,
+    StageContext,
+    load_demo_config,
+    run_demo,
+    run_stages,
+)
 from cleanmap_train.demo.real_photos import degrade, find_photos, load_rgb
 from cleanmap_train.fusion.simulator import SimulatedConfidence, Traversal
 

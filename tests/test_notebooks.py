@@ -59,7 +59,8 @@ def test_confidence_math_notebook():
 
 
 def test_generator_notebook(tmp_path):
-    text = execute("02_generator_and_degradations.py", {"N_IMAGES": 12, "IMAGE_SIZE": 64, "SHEET_SIZE": 48})
+    text = execute("02_generator_and_degradations.py", {"N_IMAGES": 12, "IMAGE_SIZE": 64, "SHEET_SIZE": 48,
+                                                         "PER_QUALITY": 2})
     assert "label DPCS" in text  # the histogram table of the 12-image dataset
     m = re.search(r"mean label DPCS by quality: \[([^\]]+)\]", text)
     values = [float(v) for v in m.group(1).split(",")]
@@ -71,7 +72,7 @@ def trained(tmp_path_factory):
     """Notebook 3 on 32 images and 2 steps; its outputs feed notebook 4."""
     out = tmp_path_factory.mktemp("nb") / "03"
     text = execute("03_train_and_score.py", {"N_TRAIN": 32, "N_HELDOUT": 12, "MAX_STEPS": 2, "IMAGE_SIZE": 64,
-                                             "OUT": str(out)})
+                                             "EVAL_ROWS": 1, "OUT": str(out)})
     return out, text
 
 
@@ -94,7 +95,7 @@ def test_alignment_notebook(trained, tmp_path):
 
 
 def test_fusion_notebook(tmp_path):
-    text = execute("05_fusion_lanelet2.py", {"N_LINK_AREAS": 1, "MAPS_PER_AREA": 3, "IMAGES_PER_MAP": 3,
+    text = execute("05_fusion_lanelet2.py", {"N_LINK_AREAS": 1, "MAPS_PER_AREA": 2, "IMAGES_PER_MAP": 2,
                                              "OUT": str(tmp_path / "fusion")})
     assert "1 link areas; first:" in text
     assert (tmp_path / "fusion" / "reproduce" / "table.json").is_file()

@@ -10,10 +10,23 @@ Public API:
 * :func:`build_stages`, :class:`Stage`, :func:`run_stages` - the stage machinery.
 """
 
-from .confidence_source import ModelConfidence, ReplayConfidence
-from .config import DemoConfig, load_demo_config
-from .pipeline import DEFAULT_COMMAND, build_stages, run_demo
-from .runner import Stage, StageContext, run_stages
+from __future__ import annotations
 
-__all__ = ["DEFAULT_COMMAND", "DemoConfig", "ModelConfidence", "ReplayConfidence", "Stage", "StageContext",
-           "build_stages", "load_demo_config", "run_demo", "run_stages"]
+import importlib
+
+_EXPORTS = {
+    "ModelConfidence": "confidence_source", "ReplayConfidence": "confidence_source",
+    "DemoConfig": "config", "load_demo_config": "config",
+    "DEFAULT_COMMAND": "pipeline", "build_stages": "pipeline", "run_demo": "pipeline",
+    "Stage": "runner", "StageContext": "runner", "run_stages": "runner",
+}
+
+
+def __getattr__(name: str):
+    # loaded on first use, so importing one submodule (e.g. demo.table1) stays cheap
+    if name in _EXPORTS:
+        return getattr(importlib.import_module(f"{__name__}.{_EXPORTS[name]}"), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+__all__ = sorted(_EXPORTS)

@@ -127,12 +127,16 @@ def _fusion_section(fu: dict) -> list[str]:
 def demo_readme(ctx: StageContext, command: str, stage_names: list[str]) -> str:
     res = ctx.results
     cfg = ctx.config
-    seconds = {n: (read_marker(ctx.out, n) or {}).get("seconds") for n in stage_names}
-    total = sum(v for v in seconds.values() if v)
+    markers = {n: read_marker(ctx.out, n) or {} for n in stage_names}
+    wall = sum(m.get("seconds") or 0.0 for m in markers.values())
+    cpu = sum(m.get("cpu_seconds") or 0.0 for m in markers.values())
+    times = ", ".join(f"{n} {m['seconds']:.0f} / {m.get('cpu_seconds', 0.0):.0f}" for n, m in markers.items()
+                      if m.get("seconds") is not None)
     lines = ["# CleanMAP demo run", "",
              f"Made by `{command}` ({time.strftime('%Y-%m-%d %H:%M')}, {os.cpu_count()} CPU cores, "
-             f"{platform.machine()}, no GPU needed). Stage times (s): "
-             + ", ".join(f"{n} {_f(s, 1)}" for n, s in seconds.items() if s is not None) + f"; sum {total:.0f} s.", "",
+             f"{platform.machine()}, no GPU needed). Stage times, wall-clock / CPU seconds: {times}; in all "
+             f"{wall:.0f} s wall-clock, {cpu:.0f} s CPU (on a shared machine the wall-clock time grows with the "
+             "other load; the CPU time is the work done).", "",
              "**What data this is.** Training and held-out images are synthetic (procedural roads with "
              "degradation operators, `cleanmap_train.data.synth`); the real photos are the repository's public "
              "fixtures; the fusion runs on real Lanelet2 lane geometry (Karlsruhe) with simulated local maps. "

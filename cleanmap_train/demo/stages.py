@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import shutil
+import time
 from pathlib import Path
 
 import datasets
@@ -157,12 +158,13 @@ def stage_train(ctx: StageContext) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     (out / SETTINGS_NAME).write_text(json.dumps(settings) + "\n")
     ctx.say(f"recipe {ctx.config.train.recipe} ({recipe.model.architecture}), data {recipe.data.path}")
+    t0 = time.perf_counter()
     result = train(recipe, resume=resume)
-    s = result.summary
-    ctx.say(f"{result.global_step}/{result.total_steps} steps, {s['steps_per_second']:.2f} steps/s, "
+    seconds = time.perf_counter() - t0
+    ctx.say(f"{result.global_step}/{result.total_steps} steps in {seconds:.0f} s, "
             f"last loss {result.last_log.get('loss', float('nan')):.4f}")
-    return {"steps": result.global_step, "seconds": s["seconds"], "steps_per_second": s["steps_per_second"],
-            "train_examples": s["train_examples"], "last_loss": result.last_log.get("loss"),
+    return {"steps": result.global_step, "seconds": round(seconds, 1), "resumed": bool(resume),
+            "train_examples": result.summary["train_examples"], "last_loss": result.last_log.get("loss"),
             "eval": {k: v for k, v in result.eval_metrics.items() if isinstance(v, (int, float))},
             "architecture": recipe.model.architecture, "final_dir": "train/final"}
 
