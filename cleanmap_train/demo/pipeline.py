@@ -30,6 +30,7 @@ from .stages import (
     HELDOUT_SCORES,
     MODEL_DIR,
     TRAIN_DIR,
+    recipe_image_size,
     stage_alignment,
     stage_data,
     stage_export,
@@ -41,13 +42,17 @@ from .stages import (
 DEFAULT_COMMAND = "cleanmap demo --out runs/demo"
 
 
+def _image_size(config: DemoConfig) -> dict:
+    return {"image_size": recipe_image_size(config)}
+
+
 def build_stages(command: str = DEFAULT_COMMAND) -> list[Stage]:
     """The demo's stages (``command`` is quoted in the run's README as what made it)."""
     stages = [
         Stage("table1", "confidence math on the paper's Table 1 examples (SPEC 5)", stage_table1,
               ("table1.md", "table1.json")),
         Stage("data", "synthetic training and held-out sets, different seeds (SPEC 2, 6)", stage_data,
-              (TRAIN_DIR, HELDOUT_DIR, "data/labels.md"), sections=("data", "train")),
+              (TRAIN_DIR, HELDOUT_DIR, "data/labels.md"), sections=("data",), derived=_image_size),
         Stage("train", "train the tiny scorer with the recipe (SPEC 6)", stage_train,
               ("train/final/config.json",), depends=("data",), sections=("train",)),
         Stage("export", "export a self-contained model directory", stage_export,
@@ -63,7 +68,7 @@ def build_stages(command: str = DEFAULT_COMMAND) -> list[Stage]:
               depends=("score",), sections=("alignment", "score")),
         Stage("fusion", "AME protocol on the Lanelet2 map with the model's confidences (SPEC 8)", stage_fusion,
               ("fusion/compare.json", "fusion/model/table.md"), depends=("export",),
-              sections=("fusion", "score", "data")),
+              sections=("fusion", "score"), derived=_image_size),
     ]
     names = [s.name for s in stages]
     stages.append(Stage("readme", "write README.md linking every table and figure",

@@ -36,6 +36,8 @@ class Stage:
         outputs: paths relative to the run directory that must exist for a skip.
         depends: names of earlier stages whose outputs this one reads.
         sections: config sections whose values the outputs depend on.
+        derived: ``derived(config) -> dict`` of further settings the outputs depend on (e.g. the
+            image size read from the recipe), compared like the sections.
     """
 
     name: str
@@ -44,6 +46,14 @@ class Stage:
     outputs: tuple[str, ...]
     depends: tuple[str, ...] = ()
     sections: tuple[str, ...] = ()
+    derived: Callable[[DemoConfig], dict] | None = None
+
+    def settings(self, config: DemoConfig) -> dict:
+        """What the stage's marker records and a later run compares."""
+        out = section_dict(config, *self.sections)
+        if self.derived is not None:
+            out["derived"] = self.derived(config)
+        return out
 
 
 @dataclass
@@ -88,7 +98,7 @@ def skip_reason(stage: Stage, ctx: StageContext, ran: set[str], force: bool) -> 
     if any(d in ran for d in stage.depends):
         return None
     marker = read_marker(ctx.out, stage.name)
-    if marker is None or marker.get("settings") != section_dict(ctx.config, *stage.sections):
+    if marker is None or marker.get("settings") != stage.settings(ctx.config):
         return None
     missing = [o for o in stage.outputs if not ctx.path(o).exists()]
     if missing:
@@ -133,7 +143,7 @@ def run_stages(stages: Sequence[Stage], ctx: StageContext, *, force: bool = Fals
         ctx.results[stage.name] = result
         ran.add(stage.name)
         marker = {"stage": stage.name, "seconds": round(seconds, 2), "cpu_seconds": round(cpu, 2), "finished": time.strftime("%Y-%m-%d %H:%M:%S"),
-                  "settings": section_dict(ctx.config, *stage.sections), "result": result}
+                  "settings": stage.settings(ctx.config), "result": result}
         m = _marker(ctx.out, stage.name)
         m.parent.mkdir(parents=True, exist_ok=True)
         m.write_text(json.dumps(marker, indent=2) + "\n")

@@ -161,11 +161,15 @@ def stage_train(ctx: StageContext) -> dict:
     t0 = time.perf_counter()
     result = train(recipe, resume=resume)
     seconds = time.perf_counter() - t0
-    ctx.say(f"{result.global_step}/{result.total_steps} steps in {seconds:.0f} s, "
-            f"last loss {result.last_log.get('loss', float('nan')):.4f}")
+    # the metrics log also holds what an interrupted run logged before a resume
+    log = read_jsonl(out / "metrics.jsonl") if (out / "metrics.jsonl").is_file() else []
+    last = log[-1] if log else {}
+    evals = [r for r in log if any(k.startswith("eval_") for k in r)]
+    ctx.say(f"{result.global_step}/{result.total_steps} steps in {seconds:.0f} s, last loss {last.get('loss')}")
     return {"steps": result.global_step, "seconds": round(seconds, 1), "resumed": bool(resume),
-            "train_examples": result.summary["train_examples"], "last_loss": result.last_log.get("loss"),
-            "eval": {k: v for k, v in result.eval_metrics.items() if isinstance(v, (int, float))},
+            "train_examples": result.summary["train_examples"], "last_loss": last.get("loss"),
+            "eval": {k: v for k, v in (evals[-1] if evals else {}).items()
+                     if k.startswith("eval_") and isinstance(v, (int, float))},
             "architecture": recipe.model.architecture, "final_dir": "train/final"}
 
 

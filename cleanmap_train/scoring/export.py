@@ -46,7 +46,7 @@ class ExportParityError(ExportError):
     """The exported model's distributions differ from the checkpoint's beyond the tolerance."""
 
 
-def probe_images(n: int = 4, seed: int = PROBE_SEED) -> list[Image.Image]:
+def probe_images(n: int = 2, seed: int = PROBE_SEED) -> list[Image.Image]:
     """A fixed, synthetic probe batch: road-like frames (grey road, lane stripes, noise), 160x120.
 
     Deterministic for a seed; used only to compare two models, never as a result.

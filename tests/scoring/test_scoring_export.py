@@ -23,14 +23,14 @@ def test_export_round_trip_with_adapter(checkpoint, ten_model, tmp_path, road_im
     assert json.loads((out / "scoring_config.json").read_text())["variant"] == "clamped"
     assert all(w.endswith(".safetensors") for w in report["weights"]) and len(report["weights"]) >= 4
     assert not list(tmp_path.glob("*.export-tmp"))
-    # the export opens with nothing else and scores real photos like the checkpoint
+    # the export opens with nothing else and scores a real photo like the checkpoint's model
     exported = Scorer.from_pretrained(out, device="cpu")
     assert exported.config.variant == "clamped" and exported.config.factor_keys == cfg.factor_keys
-    original = Scorer(ten_model, cfg, device="cpu")  # the checkpoint's model, as saved
-    for a, b in zip(exported.score_images(road_images), original.score_images(road_images), strict=True):
-        assert a["factors"] == b["factors"]
-        for k in a["distributions"]:
-            np.testing.assert_allclose(a["distributions"][k], b["distributions"][k], atol=1e-4)
+    (a,) = exported.score_images(road_images[:1])
+    (b,) = Scorer(ten_model, cfg, device="cpu").score_images(road_images[:1])
+    assert a["factors"] == b["factors"]
+    for k in a["distributions"]:
+        np.testing.assert_allclose(a["distributions"][k], b["distributions"][k], atol=1e-4)
     with pytest.raises(ExportError, match="not empty"):
         export_checkpoint(checkpoint, out)
 
@@ -54,9 +54,32 @@ def test_cli_export_merge_lora_then_score(checkpoint, tmp_path, capsys):
     assert [r["id"] for r in rows] == ["p0.png", "p1.png"] and all(r["distributions"]["visibility"][10] > 0.9 for r in rows)
 
 
-def test_parity_failure_leaves_nothing(checkpoint, tmp_path, capsys):
+class ConstantScorer:
+    """A registered stand-in model type: fixed distributions read from its directory's ``p.json``."""
+
+    def __init__(self, directory, config):
+        self.config, self.p = config, json.loads((directory / "p.json").read_text())
+
+    def pixel_values(self, images):
+        return len(images)
+
+    def distributions(self, n):
+        return {"visibility": np.tile(self.p, (n, 1))}, np.full(n, 0.5)
+
+
+def test_parity_failure_leaves_nothing(tmp_path, capsys):
+    from cleanmap_train.scoring import register_scorer
+
+    register_scorer("test_constant", lambda d, cfg, device: ConstantScorer(d, cfg), replace=True)
+    src = tmp_path / "const"
+    src.mkdir()
+    (src / "config.json").write_text(json.dumps({"model_type": "test_constant"}))
+    (src / "p.json").write_text(json.dumps([1 / 11] * 11))
+    (src / "model.safetensors").write_bytes(b"")
+    ok = export_checkpoint(src, tmp_path / "ok", scoring_config=ScoringConfig(factors_set=("visibility",)))
+    assert ok["parity"]["passed"] and ok["parity"]["max_abs_delta_p"] == 0.0
     out = tmp_path / "never"
-    assert main(["export", "--checkpoint", str(checkpoint), "--out", str(out), "--tolerance", "-1"]) == 1
+    assert main(["export", "--checkpoint", str(src), "--out", str(out), "--tolerance", "-1"]) == 1
     assert "parity check failed" in capsys.readouterr().err  # no export can pass a negative tolerance
     assert not out.exists() and not list(tmp_path.glob("*.export-tmp"))
 

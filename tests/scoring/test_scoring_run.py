@@ -9,7 +9,7 @@ from conftest import REAL_IMAGES
 from PIL import Image
 
 from cleanmap_train.cli import main
-from cleanmap_train.factors import FACTOR_KEYS
+from cleanmap_train.factors import FACTOR_SETS
 from cleanmap_train.scoring import Scorer, ScoringConfig, score_dataset
 from cleanmap_train.scoring.inputs import IMAGE_EXTENSIONS
 from cleanmap_train.scoring.writer import read_rows, shard_paths
@@ -25,11 +25,11 @@ def scorer(model):
 
 @pytest.fixture
 def folder(tmp_path):
-    """Seven small road-coloured PNGs and one corrupt file named like an image."""
+    """Five small random PNGs and one corrupt file named like an image."""
     d = tmp_path / "imgs"
     (d / "sub").mkdir(parents=True)
     rng = np.random.default_rng(0)
-    for i in range(7):
+    for i in range(5):
         arr = rng.integers(0, 255, size=(30 + i, 40, 3), dtype=np.uint8)
         Image.fromarray(arr).save(d / ("sub" if i % 2 else ".") / f"f{i}.png")
     (d / "bad.jpg").write_bytes(b"\xff\xd8 this is not a jpeg")
@@ -61,22 +61,20 @@ def ids_in(path):
 def test_resume_after_kill_writes_every_id_exactly_once(scorer, folder, tmp_path):
     out = tmp_path / "scores.jsonl"
     with pytest.raises(Killed):
-        score_dataset(KillAfter(scorer, 2), folder, out, progress=False)
+        score_dataset(KillAfter(scorer, 1), folder, out, progress=False)
     first = ids_in(out)
-    assert len(first) == 4  # two finished batches of two
+    assert first == ["bad.jpg", "f0.png"]  # one finished batch of two (the corrupt file sorts first)
     with open(out, "ab") as f:  # and a write cut short by the kill
-        f.write(b'{"id":"sub/f5.png","fact')
+        f.write(b'{"id":"f2.png","fact')
     summary = score_dataset(scorer, folder, out, progress=False)
-    # the corrupt file sorts first: its error row came in the first run
-    assert (summary.total, summary.skipped, summary.scored, summary.errors) == (8, 4, 4, 0)
+    assert (summary.total, summary.skipped, summary.scored, summary.errors) == (6, 2, 4, 0)
     ids = ids_in(out)
-    assert sorted(ids) == sorted(["bad.jpg", "f0.png", "f2.png", "f4.png", "f6.png", "sub/f1.png", "sub/f3.png",
-                                  "sub/f5.png"])
-    assert len(ids) == len(set(ids)) == 8 and ids[:4] == first
+    assert sorted(ids) == ["bad.jpg", "f0.png", "f2.png", "f4.png", "sub/f1.png", "sub/f3.png"]
+    assert len(ids) == len(set(ids)) == 6 and ids[:2] == first
     bad = next(r for r in read_rows(out) if r["id"] == "bad.jpg")
     assert set(bad) == {"id", "error"} and "bad.jpg: cannot read image" in bad["error"]
     again = score_dataset(scorer, folder, out, progress=False)  # nothing left to do
-    assert (again.skipped, again.scored) == (8, 0) and ids_in(out) == ids
+    assert (again.skipped, again.scored) == (6, 0) and ids_in(out) == ids
 
 
 @dataclass
@@ -97,12 +95,12 @@ class FakeState:
 def test_processes_write_shards_and_the_main_one_merges(scorer, folder, tmp_path):
     out = tmp_path / "scores.parquet"
     one = score_dataset(scorer, folder, out, progress=False, state=FakeState(1, 2))
-    assert one.scored + one.errors == 4 and len(shard_paths(out)) == 1 and not out.exists()
+    assert one.scored + one.errors == 3 and len(shard_paths(out)) == 1 and not out.exists()
     zero = score_dataset(scorer, folder, out, progress=False, state=FakeState(0, 2))
-    assert zero.scored + zero.errors == 4 and zero.rows_in_file == 8
+    assert zero.scored + zero.errors == 3 and zero.rows_in_file == 6
     assert shard_paths(out) == []
     rows = read_rows(out)
-    assert len(rows) == 8 and len({r["id"] for r in rows}) == 8
+    assert len(rows) == 6 and len({r["id"] for r in rows}) == 6
     assert sum("error" in r for r in rows) == 1
 
 
@@ -117,8 +115,8 @@ def test_changed_factor_set_is_refused_on_resume(scorer, folder, tmp_path):
 
 def test_cli_scores_real_photos_one_valid_row_each(checkpoint, tmp_path, capsys):
     out = tmp_path / "real.jsonl"
-    assert main(["score", "--model", str(checkpoint / "model"), "--images", str(REAL_IMAGES),
-                 "--out", str(out), "--batch-size", "8", "--no-progress"]) == 0
+    assert main(["score", "--model", str(checkpoint / "model"), "--images", str(REAL_IMAGES), "--out", str(out),
+                 "--batch-size", "11", "--factors-set", "clear_day", "--no-progress"]) == 0
     want = sorted(p.relative_to(REAL_IMAGES).as_posix() for p in REAL_IMAGES.rglob("*")
                   if p.suffix.lower() in IMAGE_EXTENSIONS)
     assert len(want) == 22
@@ -126,7 +124,7 @@ def test_cli_scores_real_photos_one_valid_row_each(checkpoint, tmp_path, capsys)
     assert sorted(r["id"] for r in rows) == want
     for r in rows:
         assert set(r) == {"id", "factors", "distributions", "c_l", "visibility", "gcs", "dpcs"}
-        assert set(r["factors"]) == set(FACTOR_KEYS) == set(r["distributions"])
+        assert set(r["factors"]) == set(FACTOR_SETS["clear_day"]) == set(r["distributions"])
         assert all(len(d) == 11 and abs(sum(d) - 1) < 1e-6 for d in r["distributions"].values())
         assert 0 < r["c_l"] < 1 and r["visibility"] == r["factors"]["visibility"]
         assert r["distributions"]["visibility"][10] > 0.9  # the checkpoint's model answers "10"

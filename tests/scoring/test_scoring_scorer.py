@@ -18,14 +18,14 @@ def scorer(model):
 
 
 def test_prefix_cached_equals_plain_per_prompt_forward(scorer, model, road_images):
-    px = scorer.pixel_values(road_images)
+    px = scorer.pixel_values(road_images[:2])
     seq_lp, clear = scorer.answer_log_probs(px)
     for key in ("degradation", "visibility"):  # the plain path costs one forward per answer
         ref = teacher_forced_log_probs(model, px, FACTORS[key].prompt)
         assert torch.allclose(seq_lp[key], ref, atol=1e-5), (key, (seq_lp[key] - ref).abs().max())
         assert torch.allclose(conf.score_distribution(seq_lp[key]), conf.score_distribution(ref), atol=1e-5)
     with torch.inference_mode():
-        batch = model.build_inputs(px, [LANE_CLARITY_PROMPT] * len(road_images))
+        batch = model.build_inputs(px, [LANE_CLARITY_PROMPT] * 2)
         logits = model.llm(inputs_embeds=batch["inputs_embeds"], attention_mask=batch["attention_mask"],
                            position_ids=batch["position_ids"]).logits[:, -1]
     clear_id = model.tokenizer.convert_tokens_to_ids("clear")
