@@ -15,6 +15,17 @@ REPO = Path(__file__).resolve().parents[2]
 REAL_IMAGES = REPO / "fixtures" / "real_images"
 
 
+@pytest.fixture(scope="package", autouse=True)
+def one_torch_thread():
+    """These tests run many small ops: one intra-op thread is as fast unloaded and avoids thread
+    spinning on a shared CI machine (measured here: 46 s with one thread vs 6 min with two under
+    load 8). Restored after the package."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
 def tiny_model(seed: int = 0):
     from cleanmap_train.model import CleanMapModel, load_architecture
 
