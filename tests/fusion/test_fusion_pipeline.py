@@ -2,9 +2,9 @@ import math
 
 import numpy as np
 import pytest
+from fusion_helpers import straight_lanes
 
 from cleanmap_train.fusion import POLICIES, FusionConfig, LinkArea, LocalMap, MapError, fuse_link_area
-from fusion_helpers import straight_lanes
 
 
 def _local(mid, pts, conf=8.0):
