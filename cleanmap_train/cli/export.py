@@ -38,6 +38,7 @@ def run(args) -> int:
 
     from ..config import ConfigError, from_dict, to_dict
     from ..scoring.export import ExportError, ExportParityError, export_checkpoint, resolve_checkpoint
+    from ..scoring.loaders import MLLM_MODEL_TYPE
     from ..scoring.settings import ScoringConfig
     from . import UsageError
 
@@ -61,7 +62,7 @@ def run(args) -> int:
     else:
         par = report["parity"]
         layout = 'LoRA merged' if args.merge_lora else 'base + LoRA adapter'
-        if report.get("model_type"):  # a self-contained model type (e.g. the distilled student), copied
+        if report.get("model_type", MLLM_MODEL_TYPE) != MLLM_MODEL_TYPE:  # e.g. the distilled student: copied
             layout = f"{report['model_type']}, copied as saved"
         print(f"exported {src} -> {args.out} ({layout}, "
               f"{len(report['weights'])} safetensors files)")
