@@ -2,8 +2,11 @@
 
 Thin: builds the :class:`ScoringConfig` (the model directory's ``scoring_config.json`` plus the
 flags given), opens the scorer registered for the directory's ``model_type`` and runs
-:func:`cleanmap_train.scoring.score_dataset`. Under ``accelerate launch`` every process scores
-its share on its own device and the shards are merged into ``--out``.
+:func:`cleanmap_train.scoring.score_dataset`. Started as several processes, every process scores
+its share on its own device and the shards are merged into ``--out``:
+
+    accelerate launch --num_processes 8 -m cleanmap_train score --model DIR --images PATH --out FILE   # GPUs
+    torchrun --nproc_per_node 2 -m cleanmap_train score --model DIR --images PATH --out FILE         # CPUs (gloo)
 """
 
 from __future__ import annotations
@@ -15,7 +18,7 @@ from ..factors import FACTOR_SETS
 
 def register(sub) -> None:
     from ..confidence import VARIANTS
-    from ..scoring.settings import DTYPES, VISIBILITY_ROUTES
+    from ..scoring.settings import DTYPES, LANE_CLARITY_LOGITS, VISIBILITY_ROUTES
 
     p = sub.add_parser(
         "score", help="score images for lane-visibility confidence",
@@ -32,6 +35,8 @@ def register(sub) -> None:
                    help="paper: DPCS/GCS as published; clamped: max(0, S_L - P) (ours)")
     p.add_argument("--visibility-route", choices=VISIBILITY_ROUTES, default=None,
                    help="c_l: S_L = round(10 C_L) (paper); distribution: round(E) of the visibility prompt")
+    p.add_argument("--lane-clarity-logit", choices=LANE_CLARITY_LOGITS, default=None,
+                   help="raw: C_L = sigmoid(logit 'clear') (paper); log_odds: sigmoid(logit 'clear' - logit 'unclear') (ours)")
     p.add_argument("--dtype", choices=DTYPES, default=None, help="compute dtype (auto keeps the model's)")
     p.add_argument("--device", default=None, help="auto, cpu, cuda or cuda:N (default: this process's device)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -39,11 +44,10 @@ def register(sub) -> None:
 
 
 def run(args) -> int:
-    from accelerate import PartialState
-
     from ..config import ConfigError
     from ..scoring import Scorer, ScoringConfig, score_dataset
     from ..scoring.inputs import InputError, open_inputs
+    from ..scoring.runner import process_state
     from ..scoring.writer import OutputError
     from . import UsageError
 
@@ -54,14 +58,15 @@ def run(args) -> int:
     try:
         config = ScoringConfig.for_directory(
             args.model, factors_set=args.factors_set, batch_size=args.batch_size, variant=args.variant,
-            visibility_route=args.visibility_route, dtype=args.dtype, device=args.device)
+            visibility_route=args.visibility_route, lane_clarity_logit=args.lane_clarity_logit,
+            dtype=args.dtype, device=args.device)
     except ConfigError as e:
         raise UsageError(str(e)) from None
     try:
         inputs = open_inputs(args.images)  # before the model loads: a bad PATH fails fast
     except InputError as e:
         raise UsageError(str(e)) from None
-    state = PartialState()
+    state = process_state(config.device)
     device = str(state.device) if config.device == "auto" else config.device
     try:
         scorer = Scorer.from_pretrained(args.model, config=config, device=device)
@@ -72,6 +77,7 @@ def run(args) -> int:
     except (InputError, OutputError) as e:
         raise UsageError(str(e)) from None
     if state.is_main_process:
-        print(f"scored {summary.scored} images ({summary.errors} unreadable, {summary.skipped} already written) "
+        who = f"process 0 of {state.num_processes} " if state.num_processes > 1 else ""
+        print(f"{who}scored {summary.scored} images ({summary.errors} unreadable, {summary.skipped} already written) "
               f"of {summary.total} in {args.images} -> {summary.out} ({summary.rows_in_file} rows)")
     return 0

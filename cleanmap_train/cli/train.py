@@ -24,7 +24,7 @@ def register(sub) -> None:
     p.add_argument("--resume", nargs="?", const=True, default=None, metavar="PATH",
                    help="resume the latest checkpoint in the output directory, or the given checkpoint "
                         "(without PATH, put --resume after the key=value overrides)")
-    p.add_argument("overrides", nargs="*", metavar="key=value", help="dotted recipe overrides, e.g. optim.lr=3e-4")
+    p.add_argument("overrides", nargs="*", metavar="key=value", help="dotted recipe overrides, e.g. optim.lr=3.0e-4 (YAML needs the .0 for a float)")
     p.set_defaults(func=run_train)
 
     m = sub.add_parser("model", help="inspect model architectures")

@@ -54,12 +54,18 @@ class ScoreSettings:
 
     batch_size: int = 32                 # images per forward pass
     variant: str = "paper"               # DPCS/GCS formula: paper (|S_L - P|) or clamped (ours)
+    # C_L from the lane-clarity prompt: "raw" = sigmoid(logit of "clear") as the paper writes it;
+    # "log_odds" = sigmoid(logit "clear" - logit "unclear") (ours). The tiny random-init LLM puts
+    # every logit far above 0, so raw C_L is ~1 on every image and VACW zeroes all factors.
+    lane_clarity_logit: str = "log_odds"
 
     def __post_init__(self):
         if self.batch_size < 1:
             raise ValueError(f"score.batch_size must be >= 1, got {self.batch_size}")
         if self.variant not in ("paper", "clamped"):
             raise ValueError(f"score.variant must be paper or clamped, got {self.variant!r}")
+        if self.lane_clarity_logit not in ("raw", "log_odds"):
+            raise ValueError(f"score.lane_clarity_logit must be raw or log_odds, got {self.lane_clarity_logit!r}")
 
 
 @dataclass

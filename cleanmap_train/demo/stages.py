@@ -179,6 +179,7 @@ def stage_export(ctx: StageContext) -> dict:
 
     factor_set = trained_factor_set(ctx.config)
     config = ScoringConfig(factors_set=factor_set, variant=ctx.config.score.variant,
+                           lane_clarity_logit=ctx.config.score.lane_clarity_logit,
                            batch_size=ctx.config.score.batch_size)
     report = export_checkpoint(ctx.path("train", "final"), ctx.path(MODEL_DIR), scoring_config=config,
                                overwrite=True)

@@ -99,6 +99,11 @@ def lane_clarity_token(encode: Encoder) -> int:
     return pos[0]
 
 
+def lane_unclarity_token(encode: Encoder) -> int:
+    """Id of the first token of "unclear" after the lane-clarity prompt (for the log-odds C_L)."""
+    return continuation(encode, LANE_CLARITY_NEGATIVE)[0]
+
+
 @dataclass(frozen=True)
 class CandidateTree:
     """The trie of the candidates' distinguishing prefixes, flattened for one tree-attention pass.

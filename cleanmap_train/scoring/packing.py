@@ -42,12 +42,15 @@ class PromptBlock:
         suffix_ids: ids of ``"</Img> {instruction} [/INST]"`` as the model's template tokenises them.
         tree: the answer candidates of a factor prompt (None for the lane-clarity prompt).
         clear_token: id of the first token of "clear" (lane-clarity prompt only).
+        unclear_token: id of the first token of "unclear" (lane-clarity prompt only), used when
+            C_L is read as the log-odds of "clear" against "unclear".
     """
 
     task: str
     suffix_ids: tuple[int, ...]
     tree: CandidateTree | None = None
     clear_token: int | None = None
+    unclear_token: int | None = None
 
     def __post_init__(self):
         if not self.suffix_ids:

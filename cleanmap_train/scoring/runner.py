@@ -6,12 +6,14 @@ Implements issue 5 item 3 on top of :mod:`.inputs` and :mod:`.writer`:
   resumes where it stopped and no id is written twice;
 * an image that cannot be decoded becomes ``{"id": ..., "error": "<file>: ..."}`` and the run
   goes on;
-* under ``accelerate launch`` process i scores every n-th image into its own shard journal;
-  the main process merges the shards into ``out_file`` at the end.
+* started as n processes (``accelerate launch`` on GPUs, ``torchrun`` on CPUs), process i scores
+  every n-th image into its own shard journal; the main process merges the shards into
+  ``out_file`` at the end.
 """
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -36,10 +38,27 @@ class ScoreSummary:
         return dict(self.__dict__)
 
 
-def _process_state():
+def process_state(device: str = "auto"):
+    """accelerate's ``PartialState`` for scoring on ``device``.
+
+    On a machine without CUDA (or ``device="cpu"``) it is built with ``cpu=True``, which is what
+    lets CPU processes started by ``torchrun`` find each other over gloo (on GPUs, processes from
+    ``accelerate launch`` / ``torchrun`` use NCCL as usual).
+    """
+    import torch
     from accelerate import PartialState
 
-    return PartialState()
+    cpu = device == "cpu" or (device == "auto" and not torch.cuda.is_available())
+    return PartialState(cpu=cpu)
+
+
+def _check_coordinated(state) -> None:
+    """Refuse to run when a launcher started several processes that do not see each other: they
+    would all score every image into the same file."""
+    world = int(os.environ.get("WORLD_SIZE", "1") or 1)
+    if world > 1 and state.num_processes != world:
+        raise RuntimeError(f"WORLD_SIZE is {world} but this process sees {state.num_processes} process(es); "
+                           "start the processes with accelerate launch / torchrun so that they coordinate")
 
 
 def score_dataset(scorer, source, out_file: str | Path, *, progress: bool = True, state=None) -> ScoreSummary:
@@ -57,7 +76,8 @@ def score_dataset(scorer, source, out_file: str | Path, *, progress: bool = True
     """
     inputs = open_inputs(source)
     out = Path(out_file)
-    state = state or _process_state()
+    state = state or process_state(str(getattr(scorer, "device", "auto")))
+    _check_coordinated(state)
     done, written_factors = scan_output(out)
     wanted = tuple(sorted(scorer.config.factor_keys))
     if written_factors is not None and written_factors != wanted:

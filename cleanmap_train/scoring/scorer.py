@@ -26,7 +26,7 @@ from transformers import DynamicCache
 
 from .. import confidence as conf
 from ..factors import FACTORS, LANE_CLARITY_PROMPT
-from .candidates import CandidateTree, answer_sequences, lane_clarity_token
+from .candidates import CandidateTree, answer_sequences, lane_clarity_token, lane_unclarity_token
 from .packing import LANE_CLARITY_TASK, PackedPrompts, PromptBlock, choose_rows
 from .rows import score_rows
 from .settings import ScoringConfig
@@ -75,7 +75,8 @@ def prompt_blocks(model, factor_keys: Sequence[str]) -> tuple[list[int], list[Pr
             return pt.sequence(_q, answer)[0]
 
         if task == LANE_CLARITY_TASK:
-            blocks.append(PromptBlock(task, tuple(tokens.suffix), clear_token=lane_clarity_token(encode)))
+            blocks.append(PromptBlock(task, tuple(tokens.suffix), clear_token=lane_clarity_token(encode),
+                                      unclear_token=lane_unclarity_token(encode)))
         else:
             tree = CandidateTree.build(answer_sequences(encode, eos))
             blocks.append(PromptBlock(task, tuple(tokens.suffix), tree=tree))
@@ -161,7 +162,8 @@ class Scorer:
     def answer_log_probs(self, pixel_values: torch.Tensor) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
         """Whole-sequence log P(answer) per prompt and the "clear" logit.
 
-        Returns ``({factor key: (B, 11) float32}, (B,) float32 logit of "clear")``.
+        Returns ``({factor key: (B, 11) float32}, (B,) float32 logit of "clear")``. With
+        ``lane_clarity_logit="log_odds"`` the second item is logit("clear") - logit("unclear").
         """
         image_embeds = self.vision_pass(pixel_values)
         b = image_embeds.shape[0]
@@ -172,6 +174,8 @@ class Scorer:
             reads = reads.to(self.device)
             if block.tree is None:
                 clear = logits[:, row, reads[0], block.clear_token]
+                if self.config.lane_clarity_logit == "log_odds":
+                    clear = clear - logits[:, row, reads[0], block.unclear_token]
             else:
                 seq_lp[block.task] = block.tree.sequence_log_probs(log_probs[:, row, reads])
         return seq_lp, clear

@@ -18,6 +18,7 @@ from ..factors import PROMPT_ORDER, VISIBILITY_KEY, resolve_factor_set, resolve_
 
 SCORING_CONFIG_NAME = "scoring_config.json"
 VISIBILITY_ROUTES: tuple[str, ...] = ("c_l", "distribution")
+LANE_CLARITY_LOGITS: tuple[str, ...] = ("raw", "log_odds")
 DTYPES: tuple[str, ...] = ("auto", "float32", "bfloat16", "float16")
 
 
@@ -32,6 +33,10 @@ class ScoringConfig:
         variant: ``paper`` (|S_L*W_L - P| as published) or ``clamped`` (max(0, .), ours).
         visibility_route: ``c_l`` (the paper's: S_L = round(10 * C_L) from the lane-clarity
             prompt) or ``distribution`` (ours: S_L = round(E[answer]) of the visibility prompt).
+        lane_clarity_logit: ``raw`` (the paper's: C_L = sigmoid(logit of "clear")) or ``log_odds``
+            (ours: C_L = sigmoid(logit("clear") - logit("unclear")) = P(clear | clear or unclear)).
+            A raw logit has no fixed zero: a model whose logits all sit far above 0 gives C_L ~ 1
+            for every image, and VACW then zeroes every factor. The log-odds is scale-free.
         batch_size: images per forward pass.
         dtype: ``auto`` keeps the model's own dtypes; ``float32`` / ``bfloat16`` / ``float16``
             cast the whole model (``float32`` for parity checks).
@@ -44,6 +49,7 @@ class ScoringConfig:
     weights: dict[str, float] = field(default_factory=dict)
     variant: Literal["paper", "clamped"] = "paper"
     visibility_route: Literal["c_l", "distribution"] = "c_l"
+    lane_clarity_logit: Literal["raw", "log_odds"] = "raw"
     batch_size: int = 8
     dtype: Literal["auto", "float32", "bfloat16", "float16"] = "auto"
     device: str = "auto"
@@ -58,6 +64,9 @@ class ScoringConfig:
             raise ValueError(f"variant must be one of {VARIANTS}, got {self.variant!r}")
         if self.visibility_route not in VISIBILITY_ROUTES:
             raise ValueError(f"visibility_route must be one of {VISIBILITY_ROUTES}, got {self.visibility_route!r}")
+        if self.lane_clarity_logit not in LANE_CLARITY_LOGITS:
+            raise ValueError(f"lane_clarity_logit must be one of {LANE_CLARITY_LOGITS}, "
+                             f"got {self.lane_clarity_logit!r}")
         if isinstance(self.batch_size, bool) or not isinstance(self.batch_size, int) or self.batch_size < 1:
             raise ValueError(f"batch_size must be an integer >= 1, got {self.batch_size!r}")
         if self.dtype not in DTYPES:

@@ -15,11 +15,11 @@ REPO = Path(__file__).resolve().parents[2]
 REAL_IMAGES = REPO / "fixtures" / "real_images"
 
 
-@pytest.fixture(scope="package", autouse=True)
+@pytest.fixture(scope="module", autouse=True)
 def one_torch_thread():
     """These tests run many small ops: one intra-op thread is as fast unloaded and avoids thread
     spinning on a shared CI machine (measured here: 46 s with one thread vs 6 min with two under
-    load 8). Restored after the package."""
+    load 8). Module scope, so the setting is restored before any other package's tests run."""
     before = torch.get_num_threads()
     torch.set_num_threads(1)
     yield

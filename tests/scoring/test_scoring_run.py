@@ -104,6 +104,13 @@ def test_processes_write_shards_and_the_main_one_merges(scorer, folder, tmp_path
     assert sum("error" in r for r in rows) == 1
 
 
+def test_uncoordinated_processes_are_refused(scorer, folder, tmp_path, monkeypatch):
+    monkeypatch.setenv("WORLD_SIZE", "2")  # a launcher started 2 processes, but this one sees only itself
+    with pytest.raises(RuntimeError, match="WORLD_SIZE is 2"):
+        score_dataset(scorer, folder, tmp_path / "o.jsonl", progress=False, state=FakeState(0, 1))
+    assert not (tmp_path / "o.jsonl").exists()
+
+
 def test_changed_factor_set_is_refused_on_resume(scorer, folder, tmp_path):
     from cleanmap_train.scoring.writer import OutputError
 

@@ -77,3 +77,27 @@ def test_answer_10_is_told_from_1(ten_model, road_images):
     assert (c_l > 0.99).all()  # "clear" has logit 8 after the prompt
     rows = s.score_pixel_values(px)
     assert all(r["visibility"] == 10 for r in rows)  # distribution route: round(E) = 10
+
+
+def test_log_odds_lane_clarity_is_clear_minus_unclear(model, road_images):
+    """``lane_clarity_logit="log_odds"``: C_L = sigmoid(l_clear - l_unclear), scale-free (ours)."""
+    raw = Scorer(model, ScoringConfig(batch_size=4, device="cpu"))
+    odds = Scorer(model, ScoringConfig(batch_size=4, device="cpu", lane_clarity_logit="log_odds"))
+    px = raw.pixel_values(road_images[:2])
+    _, clear = raw.answer_log_probs(px)
+    _, diff = odds.answer_log_probs(px)
+    with torch.inference_mode():
+        batch = model.build_inputs(px, [LANE_CLARITY_PROMPT] * 2)
+        logits = model.llm(inputs_embeds=batch["inputs_embeds"], attention_mask=batch["attention_mask"],
+                           position_ids=batch["position_ids"]).logits[:, -1]
+    tok = model.tokenizer
+    clear_id = tok.encode(" clear", add_special_tokens=False)[0] if "clear" not in tok.get_vocab() \
+        else tok.convert_tokens_to_ids("clear")
+    unclear_id = odds.packed.blocks[-1].unclear_token
+    assert unclear_id != clear_id
+    assert torch.allclose(clear, logits[:, clear_id], atol=1e-5)
+    assert torch.allclose(diff, logits[:, clear_id] - logits[:, unclear_id], atol=1e-5)
+    _, c_l = odds.distributions(px)
+    np.testing.assert_allclose(c_l, 1 / (1 + np.exp(-diff.double().numpy())), rtol=1e-6)
+    with pytest.raises(ValueError, match="lane_clarity_logit"):
+        ScoringConfig(lane_clarity_logit="softmax")
