@@ -18,7 +18,10 @@ Reported, in one table and ``eval/results/distill_benchmark.json``:
 * agreement of the student with the teacher: SRCC / PLCC / MAE of DPCS and GCS, mean
   KL(teacher || student) of the 11-way distributions over images and factors (rows' stored
   distributions; student probabilities floored at 1e-12), KL of C_L, exact agreement of the
-  final integer factor scores;
+  final integer factor scores, and SRCC of the raw outputs (E[S_f] per factor, C_L) before
+  VACW, ceil and the piecewise DPCS. A correlation is reported as null when one side is constant
+  (e.g. a teacher whose C_L saturates at 1 gives every image the same DPCS on the paper's
+  ``c_l`` route); ``--visibility-route distribution`` scores S_L from the visibility prompt instead;
 * parameters, images/s (and the speed-up), peak memory.
 
 The held-out set must not overlap the data the student was distilled on (e.g. a synthetic set
@@ -141,6 +144,17 @@ def agreement(teacher_rows: list[dict], student_rows: list[dict], keys: tuple[st
     exact = np.mean([[tr["factors"][k] == sr["factors"][k] for k in keys]
                      for tr, sr in zip(teacher_rows, student_rows, strict=True)])
     out["factor_score_exact_agreement"] = float(exact)
+    # rank agreement of the raw model outputs, before VACW / ceil / the piecewise DPCS
+    answers = np.arange(11)
+    out["expected_score_srcc"] = {}
+    for k in keys:
+        t = np.array([np.dot(r["distributions"][k], answers) for r in teacher_rows])
+        s = np.array([np.dot(r["distributions"][k], answers) for r in student_rows])
+        out["expected_score_srcc"][k] = float(stats.spearmanr(s, t).statistic) if np.ptp(t) and np.ptp(s) else None
+    t = np.array([r["c_l"] for r in teacher_rows])
+    s = np.array([r["c_l"] for r in student_rows])
+    out["c_l_srcc"] = float(stats.spearmanr(s, t).statistic) if np.ptp(t) and np.ptp(s) else None
+    out["teacher_c_l_range"] = [float(t.min()), float(t.max())]
     out.update(kl_rows(teacher_rows, student_rows, keys))
     return out
 
@@ -170,6 +184,10 @@ def table(result: dict) -> str:
         f"{'peak RSS MiB (before model)':34s} {t['peak_rss_mib']:>7.0f} ({t['rss_before_model_mib']:.0f}) "
         f"{s['peak_rss_mib']:>7.0f} ({s['rss_before_model_mib']:.0f})",
     ]
+    for score in ("dpcs", "gcs"):
+        if a[score]["srcc"] is None:
+            lines.append(f"note: {score.upper()} SRCC undefined: teacher {score.upper()} constant "
+                         f"(mean {a[score]['mean_teacher']:.3f}) or student {score.upper()} constant")
     if "peak_cuda_mib" in t:
         lines.append(f"{'peak CUDA MiB':34s} {t['peak_cuda_mib']:>14.1f} {s['peak_cuda_mib']:>14.1f}")
     for score in ("dpcs", "gcs"):
@@ -181,6 +199,9 @@ def table(result: dict) -> str:
         f"GCS SRCC {f(a['gcs']['srcc'])}",
         f"student vs teacher: mean KL(teacher||student) {a['mean_kl']:.4f} nats over {len(a['per_factor_kl'])} factors, "
         f"C_L KL {a['mean_kl_c_l']:.4f}, exact factor-score agreement {a['factor_score_exact_agreement']:.3f}",
+        "student vs teacher: SRCC of E[S_f] " + ", ".join(f"{k} {f(v)}" for k, v in a["expected_score_srcc"].items())
+        + f"; C_L SRCC {f(a['c_l_srcc'])} (teacher C_L in [{a['teacher_c_l_range'][0]:.4f}, "
+        f"{a['teacher_c_l_range'][1]:.4f}])",
         f"data: {result['data']}",
     ]
     return "\n".join(lines)
@@ -199,6 +220,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--threads", type=int, default=1,
                    help="torch intra-op threads of both models on a CPU (default 1, as the CPU recipes: on "
                         "shared cores more threads spin-wait; 0 = torch's default)")
+    p.add_argument("--visibility-route", choices=("c_l", "distribution"), default=None,
+                   help="S_L route for both models (default: the teacher's scoring config; c_l is the paper's)")
     p.add_argument("--out", type=Path, default=RESULTS / "distill_benchmark.json", help="JSON output")
     args = p.parse_args(argv)
 
@@ -208,7 +231,8 @@ def main(argv: list[str] | None = None) -> int:
     for d in (args.teacher, args.student):
         if not (Path(d) / "config.json").is_file():
             raise SystemExit(f"{d}: not a model directory (no config.json)")
-    scoring = to_dict(ScoringConfig.for_directory(args.teacher, batch_size=args.batch_size))
+    scoring = to_dict(ScoringConfig.for_directory(args.teacher, batch_size=args.batch_size,
+                                                  visibility_route=args.visibility_route))
     ds = load_held_out(args.data, args.split, args.max_images)
     sources = Counter(str(v) for v in ds["source"]) if "source" in ds.column_names else Counter({"unknown": len(ds)})
     data_name = f"{args.data} ({len(ds)} images; sources {dict(sources)})"

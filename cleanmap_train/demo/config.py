@@ -58,6 +58,8 @@ class ScoreSettings:
     # "log_odds" = sigmoid(logit "clear" - logit "unclear") (ours). The tiny random-init LLM puts
     # every logit far above 0, so raw C_L is ~1 on every image and VACW zeroes all factors.
     lane_clarity_logit: str = "log_odds"
+    visibility_route: str = "c_l"        # S_L = round(10 C_L) (c_l, the paper's) or from the visibility prompt
+    compare_raw_c_l: bool = True         # also score the held-out set with the raw C_L and report it beside
 
     def __post_init__(self):
         if self.batch_size < 1:
@@ -66,6 +68,8 @@ class ScoreSettings:
             raise ValueError(f"score.variant must be paper or clamped, got {self.variant!r}")
         if self.lane_clarity_logit not in ("raw", "log_odds"):
             raise ValueError(f"score.lane_clarity_logit must be raw or log_odds, got {self.lane_clarity_logit!r}")
+        if self.visibility_route not in ("c_l", "distribution"):
+            raise ValueError(f"score.visibility_route must be c_l or distribution, got {self.visibility_route!r}")
 
 
 @dataclass

@@ -26,7 +26,23 @@ def _f(v, d: int = 3) -> str:
     return f"{v:.{d}f}" if isinstance(v, float) else str(v)
 
 
-def _alignment_section(a: dict) -> list[str]:
+def _raw_c_l_lines(a: dict, score: dict | None) -> list[str]:
+    raw = a.get("raw_c_l")
+    if not raw:
+        return []
+    srcc = _f(raw["srcc"]) if raw.get("srcc") is not None else f"undefined ({raw.get('srcc_undefined')})"
+    rng = (score or {}).get("raw_c_l", {}).get("c_l_range")
+    lines = ["With the paper's literal C_L = sigmoid(logit of \"clear\") (`scores/heldout_raw_c_l.jsonl`, "
+             "`alignment/raw_c_l.json`) the same model gives "
+             + (f"C_L between {rng[0]:.4f} and {rng[1]:.4f}, " if rng else "")
+             + f"mean DPCS {_f(raw['mean_model_dpcs'], 2)}, DPCS SRCC against the oracle DPCS {srcc}, MAE "
+             f"{_f(raw['mae'])}. A raw logit has no fixed zero: this random-init LLM puts it far above 0 on every "
+             "image, so C_L ~ 1, S_L = 10 and VACW zeroes every factor. The demo therefore reads C_L as the "
+             "log-odds of \"clear\" against \"unclear\" (ours; `score.lane_clarity_logit`).", ""]
+    return lines
+
+
+def _alignment_section(a: dict, score: dict | None = None, export: dict | None = None) -> list[str]:
     g, p, o = a["gcs"], a["dpcs"], a["oracle_dpcs"]
     rows = (("mean model score", "mean_pred"), ("mean oracle confidence", "mean_human"),
             ("mean_ratio_accuracy (the paper's 'accuracy')", "mean_ratio_accuracy"), ("MAE", "mae"),
@@ -47,6 +63,10 @@ def _alignment_section(a: dict) -> list[str]:
               f"Goal of the tiny scorer: DPCS SRCC >= {SRCC_GOAL} against the oracle. This run: "
               f"{_f(p['srcc'])} against the oracle GCS, {_f(o['srcc'])} against the oracle DPCS: "
               f"**{'met' if met else 'not met'}**.", "",
+              *([f"Scoring settings (`model/scoring_config.json`): C_L from the `{export['lane_clarity_logit']}` logit, "
+                 f"S_L route `{export['visibility_route']}`, DPCS/GCS variant `{export['variant']}`.", ""]
+                if export and "lane_clarity_logit" in export else []),
+              *_raw_c_l_lines(a, score),
               "SRCC is the Spearman rank correlation over images (1 = same order); MAE the mean absolute "
               "difference in confidence points (0-10); within_1 the share of images within 1 point. "
               "mean_ratio_accuracy is mean(model) / mean(oracle), the paper's 'accuracy': it compares "
@@ -168,7 +188,7 @@ def demo_readme(ctx: StageContext, command: str, stage_names: list[str]) -> str:
                          f"checkpoint on a probe batch: max |delta p| = {e['max_abs_delta_p']:.1e}).")
         lines.append("")
     if "alignment" in res:
-        lines += _alignment_section(res["alignment"])
+        lines += _alignment_section(res["alignment"], res.get("score"), res.get("export"))
     if "real_photos" in res:
         lines += _real_section(res["real_photos"])
     if "fusion" in res:

@@ -27,6 +27,7 @@ from .table1 import table1_document, table1_rows
 TRAIN_DIR, HELDOUT_DIR = "data/train", "data/heldout"
 MODEL_DIR = "model"
 HELDOUT_SCORES = "scores/heldout.jsonl"
+HELDOUT_SCORES_RAW = "scores/heldout_raw_c_l.jsonl"  # the same model with the paper's raw-logit C_L
 SETTINGS_NAME = "demo_settings.json"
 
 
@@ -75,12 +76,13 @@ def factor_set_json(factor_set) -> str | list[str]:
     return factor_set if isinstance(factor_set, str) else list(factor_set)
 
 
-def open_scorer(ctx: StageContext):
-    """The exported scorer of this run (``model/``), with the demo's batch size."""
+def open_scorer(ctx: StageContext, **overrides):
+    """The exported scorer of this run (``model/``), with the demo's batch size (and ``overrides``
+    of its stored scoring config, e.g. ``lane_clarity_logit="raw"``)."""
     from ..scoring import Scorer, ScoringConfig
 
     d = ctx.path(MODEL_DIR)
-    config = ScoringConfig.for_directory(d, batch_size=ctx.config.score.batch_size)
+    config = ScoringConfig.for_directory(d, batch_size=ctx.config.score.batch_size, **overrides)
     return Scorer.from_pretrained(d, config=config)
 
 
@@ -178,31 +180,42 @@ def stage_export(ctx: StageContext) -> dict:
     from ..scoring import ScoringConfig, export_checkpoint
 
     factor_set = trained_factor_set(ctx.config)
-    config = ScoringConfig(factors_set=factor_set, variant=ctx.config.score.variant,
-                           lane_clarity_logit=ctx.config.score.lane_clarity_logit,
-                           batch_size=ctx.config.score.batch_size)
+    sc = ctx.config.score
+    config = ScoringConfig(factors_set=factor_set, variant=sc.variant, visibility_route=sc.visibility_route,
+                           lane_clarity_logit=sc.lane_clarity_logit, batch_size=sc.batch_size)
     report = export_checkpoint(ctx.path("train", "final"), ctx.path(MODEL_DIR), scoring_config=config,
                                overwrite=True)
     par = report["parity"]
-    ctx.say(f"exported to {MODEL_DIR}/: factor set {factor_set_json(factor_set)}, parity max |delta p| "
+    ctx.say(f"exported to {MODEL_DIR}/: factor set {factor_set_json(factor_set)}, C_L from the "
+            f"{sc.lane_clarity_logit} logit, S_L route {sc.visibility_route}, parity max |delta p| "
             f"{par['max_abs_delta_p']:.2e} (tolerance {par['tolerance']:g})")
     return {"factors_set": factor_set_json(factor_set), "max_abs_delta_p": par["max_abs_delta_p"],
-            "weights": report["weights"]}
+            "weights": report["weights"], "lane_clarity_logit": sc.lane_clarity_logit,
+            "visibility_route": sc.visibility_route, "variant": sc.variant}
 
 
 def stage_score_heldout(ctx: StageContext) -> dict:
     """Score every held-out image with the exported model into ``scores/heldout.jsonl``."""
     from ..scoring import score_dataset
 
-    out = ctx.path(HELDOUT_SCORES)
-    out.unlink(missing_ok=True)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    summary = score_dataset(open_scorer(ctx), datasets.load_from_disk(str(ctx.path(HELDOUT_DIR))), out)
-    rows = [r for r in read_jsonl(out) if not r.get("error")]
-    ctx.say(f"scored {summary.scored} held-out images ({summary.errors} unreadable) -> {HELDOUT_SCORES}")
-    return {"n": summary.scored, "errors": summary.errors,
+    heldout = datasets.load_from_disk(str(ctx.path(HELDOUT_DIR)))
+    runs = [(HELDOUT_SCORES, {})]
+    if ctx.config.score.compare_raw_c_l and ctx.config.score.lane_clarity_logit != "raw":
+        runs.append((HELDOUT_SCORES_RAW, {"lane_clarity_logit": "raw"}))
+    out = {}
+    for rel, overrides in runs:
+        target = ctx.path(rel)
+        target.unlink(missing_ok=True)
+        target.parent.mkdir(parents=True, exist_ok=True)
+        summary = score_dataset(open_scorer(ctx, **overrides), heldout, target, progress=False)
+        rows = [r for r in read_jsonl(target) if not r.get("error")]
+        ctx.say(f"scored {summary.scored} held-out images ({summary.errors} unreadable) -> {rel}")
+        out["raw_c_l" if overrides else "model"] = {
+            "n": summary.scored, "errors": summary.errors, "file": rel,
             "mean_dpcs": float(np.mean([r["dpcs"] for r in rows])) if rows else None,
-            "mean_visibility": float(np.mean([r["visibility"] for r in rows])) if rows else None}
+            "mean_visibility": float(np.mean([r["visibility"] for r in rows])) if rows else None,
+            "c_l_range": [float(min(r["c_l"] for r in rows)), float(max(r["c_l"] for r in rows))] if rows else None}
+    return out
 
 
 def oracle_dpcs_agreement(heldout, pred_rows: list[dict], factor_set, variant: str) -> dict:
@@ -244,6 +257,13 @@ def stage_alignment(ctx: StageContext) -> dict:
     oracle["note"] = ("model DPCS against the DPCS of the generator's labels (same factors and formula); the "
                       "report's own comparison is against the GCS of the labels, as the paper's evaluators used")
     ctx.path("alignment", "oracle_dpcs.json").write_text(json.dumps(oracle, indent=2) + "\n")
+    raw = None
+    if ctx.path(HELDOUT_SCORES_RAW).is_file() and ctx.config.score.compare_raw_c_l:
+        raw = oracle_dpcs_agreement(heldout, read_jsonl(ctx.path(HELDOUT_SCORES_RAW)), factor_set,
+                                    ctx.config.score.variant)
+        raw["note"] = "the same model with the paper's raw-logit C_L = sigmoid(logit of 'clear')"
+        ctx.path("alignment", "raw_c_l.json").write_text(json.dumps(raw, indent=2) + "\n")
+        ctx.say(f"with the paper's raw-logit C_L: DPCS SRCC vs oracle DPCS {raw['srcc']}, MAE {raw['mae']:.3f}")
     g, p = report["gcs"], report["dpcs"]
     ctx.say(f"{report['n']} images; vs oracle GCS: DPCS SRCC {p['srcc']}, MAE {p['mae']:.3f}; "
             f"GCS SRCC {g['srcc']}, MAE {g['mae']:.3f}")
@@ -254,4 +274,5 @@ def stage_alignment(ctx: StageContext) -> dict:
             "gcs": {k: g[k] for k in keep}, "dpcs": {k: p[k] for k in keep},
             "per_factor": {k: {"mae": v["mae"], "srcc": v["srcc"]} for k, v in report["per_factor"].items()},
             "oracle_dpcs": {k: oracle[k] for k in ("n", "srcc", "plcc", "mae", "mean_model_dpcs", "mean_oracle_dpcs")},
+            "raw_c_l": raw and {k: raw.get(k) for k in ("n", "srcc", "srcc_undefined", "mae", "mean_model_dpcs")},
             "files": {k: str(Path(v).relative_to(ctx.out)) for k, v in paths.items()}}
