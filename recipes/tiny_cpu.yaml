@@ -2,13 +2,17 @@
 # Run:
 #   cleanmap train --config recipes/tiny_cpu.yaml --data DATASET_DIR --output-dir runs/tiny_cpu
 # (DATASET_DIR: cleanmap_train.data.synth.generate_dataset(2000, seed, image_size=128).save_to_disk(DIR))
-# Not the paper's model: a random conv tower (see cleanmap_train/model/configs/tiny_conv.json) and
-# a 4-layer random LLaMA. Because nothing here is pretrained, the recipe trains the tower and the
-# LLM's embed_tokens / lm_head beside LoRA and the projector; the paper recipe trains only
-# projector + LoRA.
+# Not the paper's model: a random conv tower (timm lcnet_050, see cleanmap_train/model/configs/
+# tiny_cpu.json) and a 4-layer random LLaMA of width 128. Because nothing here is pretrained, the
+# recipe trains the tower and the LLM's embed_tokens / lm_head beside LoRA and the projector; the
+# paper recipe trains only projector + LoRA. A random ViT (the `tiny` EVA02) learns little of
+# blur, occlusion or visibility on a CPU in minutes, so the CPU recipe uses a conv tower.
+# Measured (synthetic data, 2,000 images at 128 px, a shared 2-core machine): about 530 CPU
+# seconds in all on one thread; held-out SRCC of DPCS vs the labels 0.85 with the scorer's
+# `distribution` visibility route. Synthetic results, not the paper's.
 
 model:                             # which architecture, how it starts, what trains
-  architecture: tiny_conv          # random conv tower at 128 px + tiny LLaMA + local tiny tokenizer
+  architecture: tiny_cpu           # random lcnet_050 tower at 128 px + tiny LLaMA + local tiny tokenizer
   init: random                     # explicit random init of tower and LLM from the seed
   overrides:                       # architecture keys changed for this recipe (nested)
     vision:                        # the vision tower
@@ -41,14 +45,14 @@ run:                               # length, batching, precision, logging, evalu
   output_dir: runs/tiny_cpu        # checkpoints, metrics.jsonl, final/
   seed: 0                          # set before the model and its LoRA are created
   num_epochs: 1                    # upper bound; max_steps ends the run first
-  max_steps: 300                   # optimizer steps (x batch 32 = 9,600 (row, task) examples)
-  batch_size: 32                   # examples per step
+  max_steps: 1200                  # optimizer steps (x batch 16 = 19,200 (row, task) examples, ~1.8 epochs)
+  batch_size: 16                   # examples per step (more, smaller steps learn faster per CPU second)
   eval_batch_size: 16              # held-out examples per forward (each x 11 score answers)
   gradient_accumulation_steps: 1   # no accumulation
   mixed_precision: 'no'            # float32 on the CPU
   logging_steps: 10                # one metrics.jsonl line per 10 steps
   eval_steps: null                 # evaluate once, at the end
-  save_steps: 100                  # checkpoint-N every 100 steps (resume with --resume)
+  save_steps: 400                  # checkpoint-N every 400 steps (resume with --resume)
   save_total_limit: 1              # keep only the newest checkpoint
   progress_bar: true               # tqdm progress bar
   cpu_threads: 1                   # one torch thread: on 2 shared cores, 2 OpenMP threads spin-wait and crawl

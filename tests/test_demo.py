@@ -95,10 +95,12 @@ def test_fusion_uses_model_confidences_on_shared_geometry(demo_run):
     # a local map's confidence is the mean of the model's (clipped) image DPCS
     want = sorted((round(float(np.mean(np.clip(r["model_dpcs"], 0, 10))), 3) for r in records), reverse=True)
     assert table["rows"][0]["map_confidences"] == pytest.approx(want, abs=1e-3)
-    # baseline fuses every map whatever the confidences: identical AME means identical simulated geometry
+    # baseline fuses every map whatever the confidences: the same AME (up to the float rounding of a
+    # different fusion order) means the same simulated geometry under every confidence source
     ame = status["fusion"]["result"]["mean_ame"]
     assert set(ame) == {"model", "oracle_labels", "simulated"}
-    assert ame["model"]["baseline"] == ame["oracle_labels"]["baseline"] == ame["simulated"]["baseline"]
+    assert ame["model"]["baseline"] == pytest.approx(ame["oracle_labels"]["baseline"], rel=1e-9)
+    assert ame["model"]["baseline"] == pytest.approx(ame["simulated"]["baseline"], rel=1e-9)
 
 
 @pytest.mark.slow
