@@ -14,8 +14,8 @@
 # # 3. Training and scoring the tiny model (SPEC sections 4 and 6)
 #
 # The paper fine-tunes MiniGPT-v2 (EVA ViT-g + LLaMA-2-7B, LoRA) on 8 GPUs. The same code runs here on a
-# CPU with the tiny architecture `tiny_conv` (a random resnet10t tower, a 4-layer random LLaMA, a local
-# tokenizer) and `recipes/tiny_cpu.yaml`. Because nothing is pretrained, that recipe also trains the
+# CPU with `recipes/tiny_cpu.yaml` and the tiny architecture it names (a small random conv tower, a
+# 4-layer random LLaMA, a local tokenizer). Because nothing is pretrained, that recipe also trains the
 # tower and the LLM's embeddings and head (the paper recipe trains only the projector and LoRA).
 # **The data are synthetic and the model is trained from random weights in this notebook**; its numbers
 # say how well the tiny scorer learned the generator's labels, nothing about the paper's model.
@@ -24,7 +24,7 @@
 N_TRAIN = 600        # training images
 N_HELDOUT = 120      # held-out images (another seed)
 MAX_STEPS = 150      # optimizer steps (batch 32 of (image, task) examples)
-IMAGE_SIZE = 128     # the tiny_conv input size
+IMAGE_SIZE = 128     # the tiny recipe's input size
 EVAL_ROWS = 60       # held-out rows the training loop evaluates at the end (x 6 tasks x 11 answers)
 OUT = "runs/notebooks/03_tiny"
 
@@ -68,7 +68,8 @@ overrides = [f"data.path={out / 'train_data'}", f"run.output_dir={out / 'train'}
 if IMAGE_SIZE != 128:
     overrides.append(f"model.overrides.vision.image_size={IMAGE_SIZE}")
 recipe = load_recipe(resolve_path("recipes/tiny_cpu.yaml"), overrides)
-print("tasks:", recipe.data.tasks, "| trainable: tower frozen =", recipe.model.overrides["vision"]["frozen"])
+print("architecture:", recipe.model.architecture, "| tasks:", recipe.data.tasks,
+      "| tower frozen:", recipe.model.overrides["vision"]["frozen"])
 t0 = time.perf_counter()
 result = train(recipe)
 print(f"{result.global_step} steps in {time.perf_counter() - t0:.0f} s; held-out monitor:",
@@ -86,9 +87,15 @@ plt.ylabel("training loss (answer tokens)");
 # ## Export: a self-contained, parity-checked model directory
 # `export_checkpoint` writes config, safetensors, tokenizer and `scoring_config.json`, reopens the export
 # and checks that it scores a probe batch like the checkpoint (`cleanmap export` does the same).
+#
+# The scoring config stored with it: the five trained factors, and C_L read as the log-odds of "clear"
+# against "unclear" (`lane_clarity_logit="log_odds"`, ours). The paper's literal C_L = sigmoid(logit of
+# "clear") has no fixed zero; this random-init LLM puts every logit far above 0, so the raw form gives
+# C_L ~ 1 on every image (shown at the end).
 
 # %%
-report = export_checkpoint(result.final_dir, out / "model", scoring_config=ScoringConfig(factors_set="clear_day"))
+report = export_checkpoint(result.final_dir, out / "model",
+                           scoring_config=ScoringConfig(factors_set="clear_day", lane_clarity_logit="log_odds"))
 print("parity max |delta p|:", report["parity"]["max_abs_delta_p"], "files:", report["weights"])
 
 # %% [markdown]
@@ -134,3 +141,13 @@ plt.plot([0, 10], [0, 10], "k--", lw=0.8)
 plt.xlabel("oracle DPCS (labels)")
 plt.ylabel("model DPCS");
 assert summary.scored == N_HELDOUT and len(rows) == N_HELDOUT
+
+# %% [markdown]
+# ## The paper's raw-logit C_L on the same model
+
+# %%
+raw = Scorer.from_pretrained(out / "model", config=ScoringConfig(factors_set="clear_day", lane_clarity_logit="raw"))
+raw_rows = raw.score_images([heldout[i]["image"] for i in range(min(8, N_HELDOUT))])
+print("raw C_L:", [round(r["c_l"], 4) for r in raw_rows])
+print("log-odds C_L:", [round(r["c_l"], 4) for r in rows[:8]])
+

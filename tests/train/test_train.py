@@ -52,7 +52,7 @@ def _fresh_model(recipe):
 @pytest.mark.slow
 def test_tiny_recipe_setup_learns_fast(tmp_path, dataset_dir, tiny_recipe):
     """The tiny CPU recipe's trainable set: tower + embed_tokens/lm_head + LoRA + projector."""
-    recipe = tiny_recipe(tmp_path / "run", dataset_dir, max_steps=30)
+    recipe = tiny_recipe(tmp_path / "run", dataset_dir, max_steps=20)
     recipe.model.overrides = {"vision": {"image_size": 64, "frozen": False},
                               "lora": {"modules_to_save": ["embed_tokens", "lm_head"]}}
     result = train(recipe)
