@@ -1,6 +1,6 @@
 """Training-loop overhead: ``cleanmap_train.train`` vs a bare forward/backward loop on the same batches.
 
-    python eval/bench_train.py                      # tiny_cpu recipe, 40 steps, synthetic data
+    python eval/bench_train.py                      # tiny_cpu recipe, 60 steps x 16, synthetic data
     python eval/bench_train.py --steps 100 --data DATASET_DIR
 
 Both loops run the tiny CPU recipe's model (``recipes/tiny_cpu.yaml``: random tiny_conv tower,
@@ -46,8 +46,8 @@ def parse_args(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--recipe", type=Path, default=REPO / "recipes" / "tiny_cpu.yaml")
     p.add_argument("--data", type=Path, help="save_to_disk dataset (default: 320 synthetic 128-px images)")
-    p.add_argument("--steps", type=int, default=40)
-    p.add_argument("--batch-size", type=int, default=32)
+    p.add_argument("--steps", type=int, default=60)
+    p.add_argument("--batch-size", type=int, default=16)
     p.add_argument("--logging-steps", type=int, default=10)
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--out", type=Path, default=REPO / "eval" / "results" / "bench_train.json")

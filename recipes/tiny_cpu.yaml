@@ -24,6 +24,7 @@ model:                             # which architecture, how it starts, what tra
 data:                              # the dataset and the (row, task) examples drawn from it
   path: null                       # give --data DIR (a datasets save_to_disk directory)
   tasks: [clear_day, lane_clarity] # the paper's daytime factor set (5 prompts) + the C_L prompt
+  task_repeats: {visibility: 2}    # visibility (S_L, the main DPCS term) drawn twice per row
   train_split: train               # split used when the directory holds a DatasetDict
   eval_split: validation           # held-out split if present, else eval_fraction of the rows
   eval_fraction: 0.1               # 10% of the rows held out (200 of 2,000)
@@ -45,7 +46,7 @@ run:                               # length, batching, precision, logging, evalu
   output_dir: runs/tiny_cpu        # checkpoints, metrics.jsonl, final/
   seed: 0                          # set before the model and its LoRA are created
   num_epochs: 1                    # upper bound; max_steps ends the run first
-  max_steps: 1200                  # optimizer steps (x batch 16 = 19,200 (row, task) examples, ~1.8 epochs)
+  max_steps: 1200                  # optimizer steps (x batch 16 = 19,200 (row, task) examples, ~1.5 epochs)
   batch_size: 16                   # examples per step (more, smaller steps learn faster per CPU second)
   eval_batch_size: 16              # held-out examples per forward (each x 11 score answers)
   gradient_accumulation_steps: 1   # no accumulation

@@ -129,17 +129,19 @@ def test_second_run_skips_and_a_changed_section_reruns_its_stages(demo_run):
 
 
 # --------------------------------------------------------------------------- no model needed
-def _stage(name, calls, depends=(), sections=()):
+def _stage(name, calls, depends=(), sections=(), derived=None):
     def run(ctx):
         calls.append(name)
         ctx.path(f"{name}_x").write_text(name)
         return {"name": name}
-    return Stage(name, name, run, (f"{name}_x",), depends, sections)
+    return Stage(name, name, run, (f"{name}_x",), depends, sections, derived)
 
 
 def test_runner_skips_forces_and_follows_dependencies(tmp_path):
     calls: list[str] = []
-    stages = [_stage("a", calls), _stage("b", calls, depends=("a",)), _stage("c", calls, sections=("fusion",))]
+    recipe = {"steps": 1}  # stands in for a setting read from a file (the recipe), not from the config
+    stages = [_stage("a", calls), _stage("b", calls, depends=("a",)), _stage("c", calls, sections=("fusion",)),
+              _stage("d", calls, derived=lambda cfg: dict(recipe))]
 
     def ctx(cfg=None):
         return StageContext(tmp_path, cfg or DemoConfig(), log=io.StringIO())
@@ -150,12 +152,14 @@ def test_runner_skips_forces_and_follows_dependencies(tmp_path):
         run_stages(stages, c, **kw)
         return list(calls), c
 
-    assert run()[0] == ["a", "b", "c"]
+    assert run()[0] == ["a", "b", "c", "d"]
     assert run()[0] == []
-    assert run(force=True)[0] == ["a", "b", "c"]
+    assert run(force=True)[0] == ["a", "b", "c", "d"]
     (tmp_path / "a_x").unlink()
     assert run()[0] == ["a", "b"]  # 'a' lost an output; 'b' depends on it; 'c' does not
     assert run(cfg=load_demo_config(overrides=["fusion.seed=3"]))[0] == ["c"]  # c's settings changed
+    recipe["steps"] = 2
+    assert run(cfg=load_demo_config(overrides=["fusion.seed=3"]))[0] == ["d"]  # d's derived settings changed
     calls_only, c = run(only=["b"], force=True)
     assert calls_only == ["b"] and c.results["a"] == {"name": "a"}  # recorded summaries stay available
     with pytest.raises(ValueError, match="unknown demo stage"):
@@ -177,6 +181,8 @@ def test_cli_bad_override_exits_2(tmp_path, capsys):
     assert main(["demo", "--out", str(tmp_path / "d"), "fusion.n_link_area=2"]) == 2
     assert "fusion.n_link_area: unknown key" in capsys.readouterr().err
     assert main(["demo", "--out", str(tmp_path / "d"), "data.n_train"]) == 2
+    assert main(["demo", "--out", str(tmp_path / "d"), "train.recipe=recipes/nope.yaml"]) == 2
+    assert "recipes/nope.yaml: not found" in capsys.readouterr().err
 
 
 def test_photo_inputs_are_checked(tmp_path):

@@ -44,11 +44,12 @@ def run(args) -> int:
     except ConfigError as e:
         raise UsageError(str(e)) from None
     words = ["cleanmap", "demo", "--out", str(args.out)] + (["--config", str(args.config)] if args.config else [])
+    words += ["--force"] if args.force else []
     words += [w for name in (args.stage or []) for w in ("--stage", name)] + list(args.overrides)
     command = " ".join(shlex.quote(w) for w in words)
     try:
         run_demo(args.out, config, force=args.force, stages=args.stage, command=command)
-    except (ConfigError, FileNotFoundError) as e:
+    except (ConfigError, FileNotFoundError, ValueError) as e:  # bad input: names the file / key / row
         raise UsageError(str(e)) from None
     print(f"demo finished: {args.out / 'README.md'}")
     return 0

@@ -102,7 +102,7 @@ def plot_traversal_examples(examples, path) -> None:
         ax.set_yticks([])
         ax.set_title(f"{mid.split('/')[-1]}: quality {q:.2f}\nmodel DPCS {c:.1f}", fontsize=7)
     fig.suptitle("Fusion traversals: first image of each, rendered at its quality (synthetic)", fontsize=8)
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0, 1, 0.88))
     fig.savefig(path, dpi=110)
     plt.close(fig)
 

@@ -20,6 +20,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import TextIO
 
+from ..config import to_dict
 from .config import DemoConfig
 from .fusion_stage import stage_fusion
 from .readme import stage_readme
@@ -30,6 +31,7 @@ from .stages import (
     HELDOUT_SCORES,
     MODEL_DIR,
     TRAIN_DIR,
+    load_demo_recipe,
     recipe_image_size,
     stage_alignment,
     stage_data,
@@ -46,6 +48,11 @@ def _image_size(config: DemoConfig) -> dict:
     return {"image_size": recipe_image_size(config)}
 
 
+def _recipe(config: DemoConfig) -> dict:
+    """The resolved recipe: an edited recipe file retrains, even under the same file name."""
+    return {"recipe": to_dict(load_demo_recipe(config))}
+
+
 def build_stages(command: str = DEFAULT_COMMAND) -> list[Stage]:
     """The demo's stages (``command`` is quoted in the run's README as what made it)."""
     stages = [
@@ -54,7 +61,7 @@ def build_stages(command: str = DEFAULT_COMMAND) -> list[Stage]:
         Stage("data", "synthetic training and held-out sets, different seeds (SPEC 2, 6)", stage_data,
               (TRAIN_DIR, HELDOUT_DIR, "data/labels.md"), sections=("data",), derived=_image_size),
         Stage("train", "train the tiny scorer with the recipe (SPEC 6)", stage_train,
-              ("train/final/config.json",), depends=("data",), sections=("train",)),
+              ("train/final/config.json",), depends=("data",), sections=("train",), derived=_recipe),
         Stage("export", "export a self-contained model directory", stage_export,
               (f"{MODEL_DIR}/config.json", f"{MODEL_DIR}/scoring_config.json"), depends=("train",),
               sections=("train", "score")),

@@ -182,7 +182,7 @@ def plot_examples(real_rows, degraded_rows, highway: dict[str, Path], degraded: 
                 ax.set_title(f"{name}: S_L {row['visibility']}, DPCS {row['dpcs']:.1f}", fontsize=7)
         axes[r][0].set_ylabel(pid.split("/")[-1], fontsize=7)
     fig.suptitle("Real highway photos (fixtures) and degraded copies, scored by the demo's model", fontsize=9)
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0, 1, 0.95))
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path

@@ -18,7 +18,7 @@ from pathlib import Path
 import datasets
 import numpy as np
 
-from ..config import ConfigError
+from ..config import ConfigError, to_dict
 from ..factors import FACTOR_KEYS, FACTOR_SETS, VISIBILITY_KEY
 from .config import DemoConfig, resolve_path
 from .runner import StageContext
@@ -149,8 +149,7 @@ def stage_train(ctx: StageContext) -> dict:
 
     recipe = load_demo_recipe(ctx.config, ctx.out)
     out = Path(recipe.run.output_dir)
-    settings = {"recipe": ctx.config.train.recipe, "overrides": ctx.config.train.overrides,
-                "data": recipe.data.path}
+    settings = {"recipe_file": ctx.config.train.recipe, "recipe": to_dict(recipe)}  # resume only the same run
     resume = None
     if out.exists() and list_checkpoints(out) and _settings_match(out / SETTINGS_NAME, settings):
         resume = True

@@ -52,11 +52,13 @@ class DataSection:
     """The dataset (``datasets.save_to_disk`` directory) and how examples are drawn from it.
 
     Each training example is one (row, task) pair; every row contributes one example per task in
-    ``tasks`` that has a label (dataset-level task sampling).
+    ``tasks`` that has a label (dataset-level task sampling), ``task_repeats[task]`` examples for
+    an oversampled task (training split only; the held-out split counts each once).
     """
 
     path: str | None = None              # save_to_disk directory; ``--data`` overrides it
     tasks: list[str] = field(default_factory=lambda: ["clear_day", "lane_clarity"])
+    task_repeats: dict[str, int] = field(default_factory=dict)  # oversampling: examples per row of a task
     train_split: str = "train"           # used when the directory holds a DatasetDict
     eval_split: str | None = "validation"  # DatasetDict split for evaluation; else eval_fraction
     eval_fraction: float = 0.1           # rows held out when the dataset has no eval split
@@ -66,7 +68,12 @@ class DataSection:
     num_workers: int = 0                 # DataLoader worker processes
 
     def __post_init__(self):
-        expand_tasks(self.tasks)
+        tasks = expand_tasks(self.tasks)
+        for task, n in self.task_repeats.items():
+            if task not in tasks:
+                raise ValueError(f"data.task_repeats.{task}: not one of data.tasks {list(tasks)}")
+            if n < 1:
+                raise ValueError(f"data.task_repeats.{task} must be >= 1, got {n}")
         if not 0.0 < self.eval_fraction < 1.0:
             raise ValueError(f"data.eval_fraction must be in (0, 1), got {self.eval_fraction}")
 

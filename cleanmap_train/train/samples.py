@@ -36,8 +36,9 @@ def _row_name(dataset: datasets.Dataset, i: int) -> str:
 
 
 def build_examples(dataset: datasets.Dataset, tasks: tuple[str, ...], source: str,
-                   max_rows: int | None = None) -> list[TaskExample]:
-    """All (row, task) examples of ``dataset`` (first ``max_rows`` rows); errors name the row."""
+                   max_rows: int | None = None, repeats: dict[str, int] | None = None) -> list[TaskExample]:
+    """All (row, task) examples of ``dataset`` (first ``max_rows`` rows), ``repeats[task]`` copies
+    of an oversampled task's example; errors name the row."""
     n = len(dataset) if max_rows is None else min(max_rows, len(dataset))
     if n == 0:
         raise ValueError(f"{source}: the split is empty")
@@ -48,7 +49,8 @@ def build_examples(dataset: datasets.Dataset, tasks: tuple[str, ...], source: st
             samples = instruction_samples(row, tasks)
         except (KeyError, TypeError, ValueError) as e:
             raise ValueError(f"{source} {_row_name(meta, i)}: malformed row: {e}") from None
-        out.extend(TaskExample(i, s.task, s.prompt, s.answer) for s in samples)
+        for s in samples:
+            out.extend([TaskExample(i, s.task, s.prompt, s.answer)] * (repeats or {}).get(s.task, 1))
     if not out:
         raise ValueError(f"{source}: no row has a label for any of the tasks {list(tasks)}")
     return out
@@ -145,8 +147,9 @@ def training_sets(data, image_transform) -> tuple[TaskExampleDataset, TaskExampl
     tasks = expand_tasks(data.tasks)
     train_ds, eval_ds = load_splits(data.path, data.train_split, data.eval_split, data.eval_fraction, data.split_seed)
     src = str(data.path)
-    train_set = TaskExampleDataset(train_ds, build_examples(train_ds, tasks, f"{src} (train)", data.max_train_rows),
-                                   image_transform, f"{src} (train)")
+    train_set = TaskExampleDataset(
+        train_ds, build_examples(train_ds, tasks, f"{src} (train)", data.max_train_rows, data.task_repeats),
+        image_transform, f"{src} (train)")
     eval_set = TaskExampleDataset(eval_ds, build_examples(eval_ds, tasks, f"{src} (held-out)", data.eval_max_rows),
                                   image_transform, f"{src} (held-out)")
     return train_set, eval_set
