@@ -18,7 +18,8 @@ low-visibility image (the paper's formula gives S_L = 1, P = 9 -> C = 8).
 
 from __future__ import annotations
 
-from typing import Literal, Mapping
+from collections.abc import Mapping
+from typing import Literal
 
 import numpy as np
 

@@ -8,6 +8,7 @@ or a wrong type with an error that names the dotted key (and the file, when one 
 from __future__ import annotations
 
 import dataclasses
+import json
 import types
 import typing
 from pathlib import Path
@@ -61,7 +62,7 @@ def _convert(value: Any, tp: Any, where: str) -> Any:
         if origin is tuple and args:
             if len(args) != len(value):
                 raise ConfigError(f"{where}: expected {len(args)} items, got {len(value)}")
-            return tuple(_convert(v, a, f"{where}[{i}]") for i, (v, a) in enumerate(zip(value, args)))
+            return tuple(_convert(v, a, f"{where}[{i}]") for i, (v, a) in enumerate(zip(value, args, strict=True)))
         item = args[0] if args else Any
         out = [_convert(v, item, f"{where}[{i}]") for i, v in enumerate(value)]
         return tuple(out) if origin is tuple else out
@@ -168,6 +169,14 @@ def apply_overrides(data: dict, overrides: list[str]) -> dict:
             node = nxt
         node[path[-1]] = value
     return out
+
+
+def read_json(path: str | Path, error: type[Exception] = ValueError) -> Any:
+    """Parse a JSON file; malformed JSON raises ``error`` naming the file and the line."""
+    try:
+        return json.loads(Path(path).read_text())
+    except json.JSONDecodeError as e:
+        raise error(f"{path}: not valid JSON (line {e.lineno}: {e.msg})") from None
 
 
 def load_yaml(path: str | Path) -> dict:

@@ -8,9 +8,9 @@ model answer to it converts to severity with ``10 - answer`` (:meth:`Factor.answ
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 from types import MappingProxyType
-from typing import Mapping
 
 SCORE_MIN = 0
 SCORE_MAX = 10

@@ -13,7 +13,12 @@ timed), all 12 prompts (11 factors + lane clarity) are scored three ways (issue 
   (c) this Scorer: one vision pass, one prefix pass, one packed pass for all prompts, and rows.
 
 It also times the floor of (c), its three passes measured separately (vision + prefix +
-suffix/candidate tokens), and prints a table; JSON goes to ``eval/results/bench_scoring.json``.
+suffix/candidate tokens), and the ceiling of (c): the prompts' suffix tokens attend to the image,
+so every image must run them through the LLM (tokens shared by several prompts once), and
+(a) / (suffix time alone) bounds the speed-up even with a free vision pass and a free prefix.
+When the prompt text outweighs the image tokens (the tiny model: 16 image tokens, 30-57 suffix
+tokens per prompt) that ceiling is low.
+It prints a table; JSON goes to ``eval/results/bench_scoring.json``.
 Times are the median of ``--repeats`` runs after one warm-up, by default in CPU seconds of this
 process on one torch thread (``--clock cpu``): on a machine shared with other jobs that is the
 compute cost, where elapsed time mostly measures the neighbours (``--clock wall`` for elapsed).
@@ -127,26 +132,32 @@ def bench_model(name: str, images, repeats: int) -> dict:
         "model": name, "architecture": arch, "overrides": overrides,
         "parameters_m": round(sum(p.numel() for p in model.parameters()) / 1e6, 2),
         "image_tokens": model.num_image_tokens, "prefix_tokens": len(scorer.prefix_ids) + model.num_image_tokens,
-        "packed_tokens": scorer.packed.length, "packed_rows": scorer.packed.rows, "prompts": len(prompts),
+        "packed_tokens": scorer.packed.length,
+        "prompt_tokens_unshared": sum(len(b.tokens) for b in scorer.packed.blocks), "packed_rows": scorer.packed.rows, "prompts": len(prompts),
         "images": n, "repeats": repeats,
         "seconds": t, "images_per_s": {k: n / v for k, v in t.items()},
         "floor_seconds": {**floor, "total": floor_total},
         "ratios": {"c_vs_a_speedup": t["a_generate_and_parse"] / t["c_scorer"],
                    "c_vs_b_speedup": t["b_forward_per_prompt"] / t["c_scorer"],
-                   "c_over_floor": t["c_scorer"] / floor_total},
+                   "c_over_floor": t["c_scorer"] / floor_total,
+                   # the prompts' suffix tokens attend to the image, so each image must run them
+                   # (shared ones once): with a free vision pass and a free prefix, (a) / (c) would
+                   # still be at most (a) / suffix time
+                   "c_vs_a_ceiling": t["a_generate_and_parse"] / floor["suffix_pass"],
+                   "c_vs_b_ceiling": t["b_forward_per_prompt"] / floor["suffix_pass"]},
         "generate_parse_rate": sum(v is not None for v in parsed) / max(len(parsed), 1),
     }
 
 
 def table(results: list[dict]) -> str:
     lines = ["| model | params (M) | (a) generate img/s | (b) fwd/prompt img/s | (c) scorer img/s | c vs a | c vs b | "
-             "floor img/s | c / floor |", "|---|---|---|---|---|---|---|---|---|"]
+             "floor img/s | c / floor | ceiling c vs a |", "|---|---|---|---|---|---|---|---|---|---|"]
     for r in results:
         ips, ra = r["images_per_s"], r["ratios"]
         lines.append(f"| {r['model']} | {r['parameters_m']} | {ips['a_generate_and_parse']:.2f} | "
                      f"{ips['b_forward_per_prompt']:.2f} | {ips['c_scorer']:.2f} | {ra['c_vs_a_speedup']:.1f}x | "
                      f"{ra['c_vs_b_speedup']:.1f}x | {r['images'] / r['floor_seconds']['total']:.2f} | "
-                     f"{ra['c_over_floor']:.2f} |")
+                     f"{ra['c_over_floor']:.2f} | {ra['c_vs_a_ceiling']:.1f}x |")
     return "\n".join(lines)
 
 
@@ -180,7 +191,9 @@ def main(argv=None) -> int:
         print(f"\n{r['model']}: floor = vision {f['vision_pass']:.3f} s + prefix {f['prefix_pass']:.3f} s + "
               f"suffix/candidates {f['suffix_pass']:.3f} s = {f['total']:.3f} s per batch of {r['images']}; "
               f"(c) takes {r['seconds']['c_scorer']:.3f} s ({r['ratios']['c_over_floor']:.2f}x the floor); "
-              f"(a) parsed a number in {100 * r['generate_parse_rate']:.0f}% of answers (random weights)")
+              f"(a) parsed a number in {100 * r['generate_parse_rate']:.0f}% of answers (random weights); "
+              f"ceiling of (c) with a free vision pass and prefix (suffix tokens alone): {r['ratios']['c_vs_a_ceiling']:.1f}x vs (a), "
+              f"{r['ratios']['c_vs_b_ceiling']:.1f}x vs (b)")
     print(f"\nwrote {args.out}")
     return 0
 

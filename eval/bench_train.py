@@ -27,6 +27,7 @@ import argparse
 import json
 import platform
 import resource
+import shutil
 import sys
 import tempfile
 import time
@@ -153,6 +154,7 @@ def main(argv=None) -> int:
         "bare": bare, "loop": loop, "bare_precollated": bare_pre, "overhead_fraction": overhead,
     }, indent=2) + "\n")
     print(f"wrote {args.out}")
+    shutil.rmtree(tmp, ignore_errors=True)  # the generated data and the run directory
     return 0
 
 

@@ -1,15 +1,17 @@
 # Trains the tiny scoring model on a synthetic dataset on 2 CPU cores in minutes.
 # Run:
 #   cleanmap train --config recipes/tiny_cpu.yaml --data DATASET_DIR --output-dir runs/tiny_cpu
-# (DATASET_DIR: cleanmap_train.data.synth.generate_dataset(2000, seed, image_size=128).save_to_disk(DIR))
+# after making the data with
+#   cleanmap data synth --n 2000 --seed 0 --image-size 128 --num-proc 2 --out DATASET_DIR
 # Not the paper's model: a random conv tower (timm lcnet_050, see cleanmap_train/model/configs/
 # tiny_cpu.json) and a 4-layer random LLaMA of width 128. Because nothing here is pretrained, the
 # recipe trains the tower and the LLM's embed_tokens / lm_head beside LoRA and the projector; the
 # paper recipe trains only projector + LoRA. A random ViT (the `tiny` EVA02) learns little of
 # blur, occlusion or visibility on a CPU in minutes, so the CPU recipe uses a conv tower.
-# Measured (synthetic data, 2,000 images at 128 px, a shared 2-core machine): about 530 CPU
-# seconds in all on one thread; held-out SRCC of DPCS vs the labels 0.85 with the scorer's
-# `distribution` visibility route. Synthetic results, not the paper's.
+# Measured on synthetic data (those 2,000 images at 128 px; an otherwise idle 2-core machine,
+# 2026-12-13): 8 min 19 s wall in all, 2.59 steps/s, 41 examples/s, peak RSS 1.3 GiB; training
+# loss 5.91 (step 10) -> 0.60 (step 1200); held-out (60 rows x 6 tasks) loss 0.56, mean absolute
+# score error 1.63, lane-clarity accuracy 0.85. Synthetic results, not the paper's.
 
 model:                             # which architecture, how it starts, what trains
   architecture: tiny_cpu           # random lcnet_050 tower at 128 px + tiny LLaMA + local tiny tokenizer

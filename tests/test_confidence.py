@@ -104,7 +104,7 @@ score = st.floats(0, 10, allow_nan=False)
 @given(s_l=st.integers(0, 10), sev=st.lists(score, min_size=10, max_size=10))
 def test_properties(s_l, sev):
     from cleanmap_train.factors import SEVERITY_KEYS
-    scores = dict(zip(SEVERITY_KEYS, sev), visibility=s_l)
+    scores = dict(zip(SEVERITY_KEYS, sev, strict=True), visibility=s_l)
     paper = C.confidence_scores(scores)
     clamped = C.confidence_scores(scores, variant="clamped")
     for v in (paper["gcs"], paper["dpcs"], clamped["gcs"], clamped["dpcs"]):

@@ -30,7 +30,7 @@ import torch
 from safetensors.torch import load_file, save_file
 from torch import nn
 
-from ..config import ConfigError, apply_overrides, from_dict
+from ..config import ConfigError, apply_overrides, from_dict, read_json
 from ..factors import NUM_ANSWERS, PROMPT_ORDER, VISIBILITY_KEY, resolve_factor_set
 from ..model.configs import VisionConfig
 from ..model.vision import ImageTransform, create_tower
@@ -126,10 +126,7 @@ def load_student_architecture(name_or_path: str | Path,
     if not path.is_file():
         raise ConfigError(f"student architecture {str(name_or_path)!r}: neither a file nor a known name "
                           f"(known: {', '.join(available_students())})")
-    try:
-        data = json.loads(path.read_text())
-    except json.JSONDecodeError as e:
-        raise ConfigError(f"{path}: not valid JSON: {e}") from None
+    data = read_json(path, ConfigError)
     if not isinstance(data, dict):
         raise ConfigError(f"{path}: expected a mapping at the top level, got {type(data).__name__}")
     if overrides:
@@ -241,10 +238,7 @@ class CleanMapStudent(nn.Module):
         path = d / CONFIG_NAME
         if not path.is_file():
             raise FileNotFoundError(f"{d}: not a student model directory (no {CONFIG_NAME})")
-        try:
-            data = json.loads(path.read_text())
-        except json.JSONDecodeError as e:
-            raise ValueError(f"{path}: not valid JSON: {e}") from None
+        data = read_json(path)
         if not isinstance(data, dict) or data.get("model_type") != STUDENT_MODEL_TYPE:
             raise ValueError(f"{path}: model_type is {data.get('model_type') if isinstance(data, dict) else None!r}, "
                              f"expected {STUDENT_MODEL_TYPE!r}")

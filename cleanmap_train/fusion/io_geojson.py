@@ -26,6 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..config import read_json
 from .maps import LaneLine, LocalMap, MapError
 
 GEOGRAPHIC_CRS = ("EPSG:4326", "CRS84", "OGC:1.3:CRS84", "EPSG::4326", "EPSG:4258", "EPSG:4979")
@@ -34,10 +35,7 @@ GEOGRAPHIC_CRS = ("EPSG:4326", "CRS84", "OGC:1.3:CRS84", "EPSG::4326", "EPSG:425
 def _load(path: Path) -> dict:
     if not path.is_file():
         raise MapError(f"{path}: no such GeoJSON file")
-    try:
-        data = json.loads(path.read_text())
-    except json.JSONDecodeError as e:
-        raise MapError(f"{path}: not valid JSON (line {e.lineno}: {e.msg})") from None
+    data = read_json(path, MapError)
     if not isinstance(data, dict) or data.get("type") != "FeatureCollection" or not isinstance(data.get("features"), list):
         raise MapError(f"{path}: expected a GeoJSON FeatureCollection with a 'features' list")
     crs = data.get("crs")

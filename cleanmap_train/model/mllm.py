@@ -33,6 +33,7 @@ from safetensors.torch import load_file, save_file
 from torch import nn
 from transformers import AutoConfig, AutoModelForCausalLM
 
+from ..config import read_json
 from .configs import CleanMapConfig, config_from_dict
 from .projector import LinearProjector
 from .template import PromptTokenizer, load_tokenizer, prompt_segments
@@ -193,10 +194,7 @@ class CleanMapModel(nn.Module):
         cfg_path = d / CONFIG_NAME
         if not cfg_path.is_file():
             raise FileNotFoundError(f"{d}: not a CleanMAP model directory (no {CONFIG_NAME})")
-        try:
-            data = json.loads(cfg_path.read_text())
-        except json.JSONDecodeError as e:
-            raise ValueError(f"{cfg_path}: not valid JSON: {e}") from None
+        data = read_json(cfg_path)
         weights = data.pop("weights", None)
         if not isinstance(weights, dict):
             raise ValueError(f"{cfg_path}: no 'weights' section; was it written by CleanMapModel.save_pretrained?")

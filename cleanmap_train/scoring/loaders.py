@@ -15,11 +15,11 @@ the model package opens such directories itself (docs/requests-for-model.md, ite
 from __future__ import annotations
 
 import importlib
-import json
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from ..config import read_json
 from .settings import ScoringConfig
 
 ScorerLoader = Callable[[Path, ScoringConfig, Any], Any]
@@ -53,10 +53,7 @@ def read_model_config(directory: str | Path) -> dict:
         raise FileNotFoundError(f"{d}: no such model directory")
     if not path.is_file():
         raise FileNotFoundError(f"{d}: not a model directory (no {CONFIG_NAME})")
-    try:
-        data = json.loads(path.read_text())
-    except json.JSONDecodeError as e:
-        raise ValueError(f"{path}: not valid JSON: {e}") from None
+    data = read_json(path)
     if not isinstance(data, dict) or not isinstance(data.get("model_type"), str):
         raise ValueError(f"{path}: no 'model_type'; cannot tell which scorer opens it")
     return data

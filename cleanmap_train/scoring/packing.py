@@ -2,17 +2,21 @@
 
 The sequence of every task prompt is ``BOS "[INST] <Img>" | image | suffix_f | answer``; the part
 before the suffix is the same for all prompts. The scorer runs that *prefix* once into a KV cache
-and then feeds the suffix and the candidate-trie tokens of every prompt, packed block after block
-into R rows per image (R = 1 by default for a wide LLM):
+and then feeds the suffix and the candidate-trie tokens of every prompt, packed into R rows per
+image (R = 1 by default for a wide LLM):
 
-    row 0: [ suffix_1  tree_1 | suffix_4  tree_4 | ... | pad ]
-    row 1: [ suffix_2  tree_2 | suffix_lane       | ...       ]      (R rows of Qr tokens)
+    row 0: [ suffix_1  tree_1 | suffix_4' tree_4 | ... | pad ]
+    row 1: [ suffix_2  tree_2 | suffix_lane'      | ...       ]      (R rows of Qr tokens)
 
-with a 4D attention mask that lets each token see the whole prefix, the earlier tokens of its own
-suffix and (for a trie node) the trie nodes on its own path, and with position ids that restart
-at the prefix length in every block. Each block therefore computes exactly what a plain,
-separate forward of its own prompt and candidate would (up to float rounding). The image rows all
-have the same prefix length, so images need no padding; the prefix cache is repeated R times.
+Within a row the prompts form one token trie: a suffix that begins with the same tokens as an
+earlier suffix of its row (``"</Img> Rating Lane Lines Invisibility due to"`` opens five of the
+paper's prompts) feeds only the tokens after the shared part (``suffix_4'``), and the shared
+tokens are computed once. A 4D attention mask lets each token see the whole prefix and the trie
+nodes on its own path (the earlier tokens of its suffix, and for an answer node the suffix and
+the answer nodes above it); position ids count the depth in the trie from the prefix length.
+Each prompt therefore computes exactly what a plain, separate forward of its own prompt and
+candidate would (up to float rounding). The image rows all have the same prefix length, so
+images need no padding; the prefix cache is repeated R times.
 
 More rows cost padding and cache copies but shrink the (dense, masked) attention of each row;
 :func:`choose_rows` picks R from a FLOP estimate, which only pays for thin LLMs (the tiny CPU model),
@@ -69,15 +73,34 @@ class PromptBlock:
         return 1 + (self.tree.n_nodes if self.tree is not None else 0)
 
 
-def assign_rows(lengths: list[int], rows: int) -> list[list[int]]:
-    """Block indices per row, longest first onto the emptiest row (balanced row lengths)."""
+def trie_keys(block: PromptBlock) -> list[tuple[int, ...]]:
+    """The trie nodes of one block, as the token paths that reach them: every prefix of the
+    suffix, then suffix + the path of each answer node. Two blocks share exactly the keys they
+    have in common (a node's key is its whole path, so equal keys compute equal states)."""
+    keys = [block.suffix_ids[:t] for t in range(1, len(block.suffix_ids) + 1)]
+    if block.tree is not None:
+        for j in range(block.tree.n_nodes):
+            keys.append(block.suffix_ids + tuple(block.tree.node_tokens[a] for a in block.tree.ancestors(j)))
+    return keys
+
+
+def assign_rows(blocks, rows: int) -> list[list[int]]:
+    """Block indices per row: longest block first, each onto the row that is shortest once it is
+    added (so a block joins the row whose trie already holds most of its suffix, unless that row
+    is much longer). Row length counts shared trie nodes once."""
+    keys = [trie_keys(b) for b in blocks]
     bins: list[list[int]] = [[] for _ in range(rows)]
-    totals = [0] * rows
-    for i in sorted(range(len(lengths)), key=lambda i: -lengths[i]):
-        r = totals.index(min(totals))
+    nodes: list[set] = [set() for _ in range(rows)]
+    for i in sorted(range(len(blocks)), key=lambda i: -len(keys[i])):
+        r = min(range(rows), key=lambda r: len(nodes[r].union(keys[i])))
         bins[r].append(i)
-        totals[r] += lengths[i]
+        nodes[r].update(keys[i])
     return [sorted(b) for b in bins if b]
+
+
+def row_width(blocks, layout: list[list[int]]) -> int:
+    """Tokens of the longest row (trie nodes, shared ones once)."""
+    return max(len({k for i in row for k in trie_keys(blocks[i])}) for row in layout)
 
 
 def choose_rows(blocks, prefix_len: int, hidden: int, intermediate: int) -> int:
@@ -88,11 +111,10 @@ def choose_rows(blocks, prefix_len: int, hidden: int, intermediate: int) -> int:
     More than one row is chosen only if it saves at least ``MIN_SAVING`` of the one-row cost, since
     every row holds its own copy of the prefix cache (memory the estimate does not count).
     """
-    lengths = [len(b.tokens) for b in blocks]
     linear = 4 * hidden * hidden + 3 * hidden * intermediate
 
     def cost(r: int) -> int:
-        width = max(sum(lengths[i] for i in row) for row in assign_rows(lengths, r))
+        width = row_width(blocks, assign_rows(blocks, r))
         return r * width * (linear + 2 * hidden * (prefix_len + width))
 
     best = min(range(1, len(blocks) + 1), key=cost)
@@ -109,6 +131,7 @@ class PackedPrompts:
         position_offsets: (R, Qr) position of each token minus the prefix length.
         allowed: (R, Qr, Qr) bool, query token i of a row may attend to token j of the same row.
         real: (R, Qr) bool, False on padding.
+        (Rows hold trie nodes: a suffix token shared by several prompts of a row appears once.)
         read_index: (K,) row positions whose logits are computed (the union over rows).
         block_reads: per block, ``(row, indices into read_index)``: suffix end first, then trie nodes.
     """
@@ -128,8 +151,8 @@ class PackedPrompts:
             raise ValueError("no prompt blocks to pack")
         if not 1 <= rows <= len(blocks):
             raise ValueError(f"rows must be in 1..{len(blocks)}, got {rows}")
-        layout = assign_rows([len(b.tokens) for b in blocks], rows)
-        width = max(sum(len(blocks[i].tokens) for i in row) for row in layout)
+        layout = assign_rows(blocks, rows)
+        width = row_width(blocks, layout)
         n = len(layout)
         ids = torch.full((n, width), pad_id, dtype=torch.long)
         offsets = torch.zeros(n, width, dtype=torch.long)
@@ -137,25 +160,22 @@ class PackedPrompts:
         real = torch.zeros(n, width, dtype=torch.bool)
         reads: dict[int, tuple[int, list[int]]] = {}
         for r, row in enumerate(layout):
-            start = 0
+            node_at: dict[tuple[int, ...], int] = {}  # trie key -> position in this row
             for i in row:
                 b = blocks[i]
-                m = len(b.suffix_ids)
-                suffix = slice(start, start + m)
-                allowed[r, suffix, suffix] = torch.tril(torch.ones(m, m, dtype=torch.bool))
-                offsets[r, suffix] = torch.arange(m)
-                positions = [start + m - 1]
+                for key in trie_keys(b):
+                    if key in node_at:
+                        continue  # shared with an earlier block of this row
+                    q = len(node_at)
+                    node_at[key] = q
+                    if len(key) > 1:  # a node sees its parent's path and itself
+                        allowed[r, q] = allowed[r, node_at[key[:-1]]]
+                    allowed[r, q, q] = True
+                    ids[r, q], offsets[r, q], real[r, q] = key[-1], len(key) - 1, True
+                positions = [node_at[b.suffix_ids]]
                 if b.tree is not None:
-                    for j in range(b.tree.n_nodes):
-                        q = start + m + j
-                        allowed[r, q, suffix] = True
-                        allowed[r, q, [start + m + a for a in b.tree.ancestors(j)]] = True
-                        offsets[r, q] = m - 1 + b.tree.node_depth[j]
-                        positions.append(q)
-                ids[r, start:start + len(b.tokens)] = torch.tensor(b.tokens)
-                real[r, start:start + len(b.tokens)] = True
+                    positions += [node_at[k] for k in trie_keys(b)[len(b.suffix_ids):]]
                 reads[i] = (r, positions)
-                start += len(b.tokens)
         union = sorted({q for _, pos in reads.values() for q in pos})
         where = {q: k for k, q in enumerate(union)}
         block_reads = tuple((reads[i][0], torch.tensor([where[q] for q in reads[i][1]])) for i in range(len(blocks)))
@@ -171,7 +191,7 @@ class PackedPrompts:
 
     @property
     def length(self) -> int:
-        """Real (non-padding) tokens over all rows."""
+        """Real (non-padding) tokens over all rows (trie nodes: shared suffix tokens count once)."""
         return int(self.real.sum())
 
     def attention_mask(self, prefix_len: int, batch: int, dtype: torch.dtype,

@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Literal
 
 from ..confidence import VARIANTS
-from ..config import ConfigError, from_dict, to_dict
+from ..config import ConfigError, from_dict, read_json, to_dict
 from ..factors import PROMPT_ORDER, VISIBILITY_KEY, resolve_factor_set, resolve_weights
 
 SCORING_CONFIG_NAME = "scoring_config.json"
@@ -99,11 +99,7 @@ class ScoringConfig:
             p = p / SCORING_CONFIG_NAME
         if not p.is_file():
             raise ConfigError(f"{p}: no such scoring config")
-        try:
-            data = json.loads(p.read_text())
-        except json.JSONDecodeError as e:
-            raise ConfigError(f"{p}: not valid JSON: {e}") from None
-        return from_dict(cls, data, source=str(p))
+        return from_dict(cls, read_json(p, ConfigError), source=str(p))
 
     @classmethod
     def for_directory(cls, directory: str | Path, **overrides) -> ScoringConfig:

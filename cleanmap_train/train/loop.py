@@ -208,8 +208,26 @@ class _Run:
         acc.wait_for_everyone()
         return final
 
+    def _finished_result(self) -> TrainResult | None:
+        """The earlier result when ``--resume`` finds the run already complete (final/ and the
+        summary written at its last step), so a repeated command changes nothing; else None."""
+        final, summary_path = self.out / "final", self.out / SUMMARY_NAME
+        if self.state.global_step < self.total_steps or not (final.is_dir() and summary_path.is_file()):
+            return None
+        summary = json.loads(summary_path.read_text())
+        if self.is_main:
+            print(f"{self.out}: the run is already complete ({self.state.global_step}/{self.total_steps} steps); "
+                  f"kept {final} and {SUMMARY_NAME} as they are")
+        last_log = summary.get("last_log", {})
+        eval_metrics = {k: v for k, v in last_log.items() if k.startswith("eval_")}
+        return TrainResult(self.out, final, self.state.global_step, self.total_steps, last_log, eval_metrics, summary)
+
     def run(self) -> TrainResult:
         acc, run, st = self.accelerator, self.recipe.run, self.state
+        finished = self._finished_result()
+        if finished is not None:
+            acc.end_training()
+            return finished
         if self.is_main:
             self.out.mkdir(parents=True, exist_ok=True)
             save_yaml(self.recipe, self.out / "recipe.yaml")

@@ -46,7 +46,7 @@ def test_two_rows_balance_blocks_and_pad():
     assert mask.shape == (6, 1, 7, 9)  # image-major: rows 0, 1 of image 0, then image 1 ...
     assert p.batch_ids(3, torch.device("cpu"))[2].tolist() == p.input_ids[0].tolist()
     # a thin LLM with a short prefix packs into more rows than a wide one with a long prefix
-    many = [PromptBlock(f"f{i}", (5,) * 45, tree=TREE) for i in range(12)]
+    many = [PromptBlock(f"f{i}", (100 + i,) + (5,) * 44, tree=TREE) for i in range(12)]  # nothing shared
     assert choose_rows(many, prefix_len=23, hidden=256, intermediate=512) > 1
     assert choose_rows(many, prefix_len=262, hidden=4096, intermediate=11008) == 1
 
@@ -67,8 +67,9 @@ def test_packed_pass_equals_separate_forwards(attn):
     # a tree with siblings and depth 2: answers (20 21 | 20 22 | 23 24 25 | 23 24 26) + EOS
     branchy = CandidateTree.build(((20, 21, EOS), (20, 22, EOS), (23, 24, 25, EOS), (23, 24, 26, EOS)))
     assert branchy.n_nodes == 3 and branchy.node_parent == (-1, -1, 1)
-    blocks = [PromptBlock("a", (30, 31, 32, 33), tree=TREE), PromptBlock("b", (40, 41), tree=branchy),
-              PromptBlock("lane_clarity", (50, 51, 52), clear_token=55)]
+    # b and the lane-clarity prompt begin with tokens of a's suffix: in one row those are shared
+    blocks = [PromptBlock("a", (30, 31, 32, 33), tree=TREE), PromptBlock("b", (30, 31, 40, 41), tree=branchy),
+              PromptBlock("lane_clarity", (30, 31, 32, 52), clear_token=55), PromptBlock("c", (60,), tree=TREE)]
     prefix = torch.randn(3, 5, 32)  # (B, L, D): BOS + template + image embeddings stand-in
     emb = lm.get_input_embeddings()
 
@@ -77,7 +78,7 @@ def test_packed_pass_equals_separate_forwards(attn):
         return lm(inputs_embeds=x).logits[:, -1]
 
     cpu = torch.device("cpu")
-    for rows in (1, 2):
+    for rows in (1, 2, 4):
         p = PackedPrompts.build(blocks, rows=rows)
         with torch.no_grad():
             cache = DynamicCache()
@@ -92,3 +93,21 @@ def test_packed_pass_equals_separate_forwards(attn):
                 for j in range(block.tree.n_nodes if block.tree else 0):
                     path = [block.tree.node_tokens[a] for a in block.tree.ancestors(j)]
                     assert torch.allclose(reads[:, 1 + j], plain_last(list(block.suffix_ids) + path), atol=1e-5)
+
+
+def test_suffixes_with_common_tokens_share_them_within_a_row():
+    blocks = [PromptBlock("a", (30, 31, 32, 33), tree=TREE), PromptBlock("b", (30, 31, 40), tree=TREE),
+              PromptBlock("lane_clarity", (30, 31, 32, 52), clear_token=55)]
+    p = PackedPrompts.build(blocks)
+    # a: 30 31 32 33 + node 11; b adds only 40 + its node 11; the lane prompt adds only 52
+    assert p.input_ids.tolist() == [[30, 31, 32, 33, 11, 40, 11, 52]]
+    assert p.length == 8 < sum(len(b.tokens) for b in blocks) == 5 + 4 + 4
+    assert p.position_offsets.tolist() == [[0, 1, 2, 3, 4, 2, 3, 3]]  # depth in the trie
+    assert p.allowed[0, 5].tolist() == [1, 1, 0, 0, 0, 1, 0, 0]  # b's 40 sees the shared 30 31, itself
+    assert p.allowed[0, 6].tolist() == [1, 1, 0, 0, 0, 1, 1, 0]  # b's answer node: b's path only
+    assert p.allowed[0, 7].tolist() == [1, 1, 1, 0, 0, 0, 0, 1]  # lane: 30 31 32, then 52
+    assert [(r, p.read_index[ix].tolist()) for r, ix in p.block_reads] == [(0, [3, 4]), (0, [5, 6]), (0, [7])]
+    # rows are filled by trie size: the prompts that share tokens go together, the other apart
+    two = PackedPrompts.build(blocks + [PromptBlock("d", (70, 71, 72, 73, 74), tree=TREE)], rows=2)
+    assert two.input_ids[0].tolist()[:6] == [70, 71, 72, 73, 74, 11]
+    assert two.length == 8 + 6

@@ -104,6 +104,14 @@ def test_resume_continues_the_same_run(tmp_path, dataset_dir, tiny_recipe):
     assert [r["step"] for r in lb] == [r["step"] for r in la]  # no duplicated or missing lines
     assert lb[-1]["loss"] == pytest.approx(la[-1]["loss"], abs=1e-6)
     assert lb[-1]["lr"] == pytest.approx(la[-1]["lr"], abs=1e-12)
+    # resuming the finished run again changes nothing: same summary, final/ not rewritten
+    summary_text = (tmp_path / "b" / "train_summary.json").read_text()
+    final_mtime = (rb.final_dir / "config.json").stat().st_mtime_ns
+    again = train(resumed, resume=True)
+    assert (again.global_step, again.summary["steps"]) == (12, 6)
+    assert again.last_log["loss"] == pytest.approx(lb[-1]["loss"], abs=1e-12)
+    assert (tmp_path / "b" / "train_summary.json").read_text() == summary_text
+    assert (rb.final_dir / "config.json").stat().st_mtime_ns == final_mtime
     # a changed schedule length is refused
     longer = tiny_recipe(tmp_path / "b", dataset_dir, max_steps=20, gradient_accumulation_steps=2)
     with pytest.raises(ValueError, match="LR schedule would change"):
