@@ -16,13 +16,11 @@ import numpy as np
 import torch
 
 from .. import confidence as conf
+from ..scoring.base import BaseScorer
 from ..scoring.loaders import register_scorer
 from ..scoring.rows import score_rows, stored_distribution
-from ..scoring.scorer import resolve_device
 from ..scoring.settings import ScoringConfig
 from .student import STUDENT_MODEL_TYPE, CleanMapStudent
-
-_DTYPES = {"float32": torch.float32, "bfloat16": torch.bfloat16, "float16": torch.float16}
 
 
 def answer_probs_from_stored(stored: np.ndarray, head_keys: tuple[str, ...], keys: tuple[str, ...]
@@ -40,7 +38,7 @@ def rows_from_stored(stored: np.ndarray, c_l: np.ndarray, head_keys: tuple[str, 
                       np.asarray(c_l, np.float64), config)
 
 
-class StudentScorer:
+class StudentScorer(BaseScorer):
     """Scores road images with a :class:`CleanMapStudent`.
 
     Args:
@@ -52,16 +50,12 @@ class StudentScorer:
 
     def __init__(self, student: CleanMapStudent, config: ScoringConfig | None = None,
                  device: str | torch.device | None = None):
-        self.config = config or ScoringConfig()
-        missing = [k for k in self.config.factor_keys if k not in student.factor_keys]
+        config = config or ScoringConfig()
+        missing = [k for k in config.factor_keys if k not in student.factor_keys]
         if missing:
             raise ValueError(f"the scoring config asks for factor(s) {missing} but the student has heads only for "
                              f"{list(student.factor_keys)}; score with a factors_set the student covers")
-        self.device = torch.device(device) if device is not None else resolve_device(self.config.device)
-        student = student.to(self.device)
-        if self.config.dtype != "auto":
-            student = student.to(_DTYPES[self.config.dtype])
-        self.model = student.eval()
+        super().__init__(student, config, device)
 
     @classmethod
     def from_pretrained(cls, directory: str | Path, config: ScoringConfig | None = None, device=None):
@@ -81,25 +75,6 @@ class StudentScorer:
         ``Scorer.distributions`` returns them (so the degradation head is flipped back)."""
         probs, c_l = self.stored_distributions(pixel_values)
         return answer_probs_from_stored(probs, self.model.factor_keys, self.config.factor_keys), c_l
-
-    def score_pixel_values(self, pixel_values: torch.Tensor) -> list[dict]:
-        """Rows (without ``id``) for a (B, 3, S, S) batch, in batches of ``config.batch_size``."""
-        rows = []
-        for start in range(0, pixel_values.shape[0], self.config.batch_size):
-            probs, c_l = self.distributions(pixel_values[start:start + self.config.batch_size])
-            rows.extend(score_rows(probs, c_l, self.config))
-        return rows
-
-    def score_images(self, images: list) -> list[dict]:
-        """Rows (without ``id``) for PIL images of any size and mode."""
-        rows = []
-        for start in range(0, len(images), self.config.batch_size):
-            rows.extend(self.score_pixel_values(self.pixel_values(images[start:start + self.config.batch_size])))
-        return rows
-
-    def pixel_values(self, images: list) -> torch.Tensor:
-        """PIL images -> (B, 3, S, S) on the scorer's device (the student's own transform)."""
-        return torch.stack([self.model.image_transform(im) for im in images]).to(self.device)
 
 
 def _load_student_scorer(directory: Path, config: ScoringConfig, device):

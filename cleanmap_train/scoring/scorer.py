@@ -26,21 +26,13 @@ from transformers import DynamicCache
 
 from .. import confidence as conf
 from ..factors import FACTORS, LANE_CLARITY_PROMPT
+from .base import BaseScorer
 from .candidates import CandidateTree, answer_sequences, lane_clarity_token, lane_unclarity_token
 from .packing import LANE_CLARITY_TASK, PackedPrompts, PromptBlock, choose_rows
-from .rows import score_rows
 from .settings import ScoringConfig
 
-_DTYPES = {"float32": torch.float32, "bfloat16": torch.bfloat16, "float16": torch.float16}
 #: Attention backends that take the custom 4D (tree) mask of the packed pass.
 MASKED_ATTENTION = ("sdpa", "eager")
-
-
-def resolve_device(name: str) -> torch.device:
-    """``auto`` -> cuda if available else cpu; anything else as given."""
-    if name == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    return torch.device(name)
 
 
 def _base_model(llm):
@@ -83,7 +75,7 @@ def prompt_blocks(model, factor_keys: Sequence[str]) -> tuple[list[int], list[Pr
     return prefix, blocks
 
 
-class Scorer:
+class Scorer(BaseScorer):
     """Scores road images with a :class:`~cleanmap_train.model.CleanMapModel` (SPEC 4-5).
 
     Args:
@@ -94,12 +86,8 @@ class Scorer:
     """
 
     def __init__(self, model, config: ScoringConfig | None = None, device: str | torch.device | None = None):
-        self.config = config or ScoringConfig()
-        self.device = torch.device(device) if device is not None else resolve_device(self.config.device)
-        model = model.to(self.device)
-        if self.config.dtype != "auto":
-            model = model.to(_DTYPES[self.config.dtype])
-        self.model = model.eval()
+        super().__init__(model, config, device)
+        model = self.model
         impl = getattr(_base_model(model.llm).config, "_attn_implementation", "eager")
         if impl not in MASKED_ATTENTION:
             raise ValueError(f"attention backend {impl!r} cannot take the packed prompts' 4D mask; "
@@ -185,24 +173,3 @@ class Scorer:
         seq_lp, clear = self.answer_log_probs(pixel_values)
         probs = {k: conf.score_distribution(v.double()).cpu().numpy() for k, v in seq_lp.items()}
         return probs, conf.lane_clarity(clear.double()).cpu().numpy()
-
-    # ------------------------------------------------------------------ rows
-    def score_pixel_values(self, pixel_values: torch.Tensor) -> list[dict]:
-        """Rows (without ``id``) for a (B, 3, S, S) batch, in batches of ``config.batch_size``."""
-        rows = []
-        for start in range(0, pixel_values.shape[0], self.config.batch_size):
-            probs, c_l = self.distributions(pixel_values[start:start + self.config.batch_size])
-            rows.extend(score_rows(probs, c_l, self.config))
-        return rows
-
-    def score_images(self, images: list) -> list[dict]:
-        """Rows (without ``id``) for PIL images of any size and mode."""
-        rows = []
-        for start in range(0, len(images), self.config.batch_size):
-            chunk = images[start:start + self.config.batch_size]
-            rows.extend(self.score_pixel_values(self.pixel_values(chunk)))
-        return rows
-
-    def pixel_values(self, images: list) -> torch.Tensor:
-        """PIL images -> (B, 3, S, S) on the scorer's device (the model's own transform)."""
-        return torch.stack([self.model.image_transform(im) for im in images]).to(self.device)

@@ -2,7 +2,7 @@ import json
 
 import numpy as np
 import pytest
-from conftest import make_rows
+from eval_rows import make_rows
 
 from cleanmap_train.confidence import confidence_scores
 from cleanmap_train.evaluation import BIN_LABELS, EvaluationInputError, alignment_report, human_confidences

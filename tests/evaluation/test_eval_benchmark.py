@@ -3,7 +3,7 @@ import json
 import datasets
 import numpy as np
 import pytest
-from conftest import make_rows
+from eval_rows import make_rows
 
 from cleanmap_train.evaluation import (
     SYNTHETIC_NOTE,

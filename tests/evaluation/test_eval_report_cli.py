@@ -4,7 +4,7 @@ import sys
 
 import numpy as np
 import pytest
-from conftest import make_rows
+from eval_rows import make_rows
 from PIL import Image
 
 from cleanmap_train.cli import main

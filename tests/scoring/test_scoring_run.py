@@ -2,10 +2,10 @@
 
 import json
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import REAL_IMAGES
 from PIL import Image
 
 from cleanmap_train.cli import main
@@ -13,6 +13,8 @@ from cleanmap_train.factors import FACTOR_SETS
 from cleanmap_train.scoring import Scorer, ScoringConfig, score_dataset
 from cleanmap_train.scoring.inputs import IMAGE_EXTENSIONS
 from cleanmap_train.scoring.writer import read_rows, shard_paths
+
+REAL_IMAGES = Path(__file__).resolve().parents[2] / "fixtures" / "real_images"
 
 pytestmark = pytest.mark.slow
 

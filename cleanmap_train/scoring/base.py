@@ -1,0 +1,66 @@
+"""What every scorer shares: device and dtype placement, the model's image transform, and rows.
+
+A scorer (the MLLM's :class:`~cleanmap_train.scoring.Scorer`, the student's
+:class:`~cleanmap_train.distill.scorer.StudentScorer`) implements only ``distributions``; the rows
+come from :func:`cleanmap_train.scoring.rows.score_rows` for both, so a row means the same
+whichever model wrote it. The score runner, export and the benchmarks use this surface.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from .rows import score_rows
+from .settings import ScoringConfig
+
+#: ``ScoringConfig.dtype`` names -> torch dtypes ("auto" keeps the model's own).
+TORCH_DTYPES = {"float32": torch.float32, "bfloat16": torch.bfloat16, "float16": torch.float16}
+
+
+def resolve_device(name: str) -> torch.device:
+    """``auto`` -> cuda if available else cpu; anything else as given."""
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    return torch.device(name)
+
+
+class BaseScorer:
+    """Places ``model`` on the config's device and dtype in eval mode, and turns images into rows.
+
+    Args:
+        model: a module with an ``image_transform`` (PIL image -> (3, S, S) tensor).
+        config: the :class:`ScoringConfig` (default: the paper's settings).
+        device: overrides ``config.device``.
+    """
+
+    def __init__(self, model, config: ScoringConfig | None = None, device: str | torch.device | None = None):
+        self.config = config or ScoringConfig()
+        self.device = torch.device(device) if device is not None else resolve_device(self.config.device)
+        model = model.to(self.device)
+        if self.config.dtype != "auto":
+            model = model.to(TORCH_DTYPES[self.config.dtype])
+        self.model = model.eval()
+
+    def distributions(self, pixel_values: torch.Tensor) -> tuple[dict[str, np.ndarray], np.ndarray]:
+        """``({factor key: (B, 11) P(answer = i)}, (B,) C_L)`` as float64 numpy arrays."""
+        raise NotImplementedError
+
+    def score_pixel_values(self, pixel_values: torch.Tensor) -> list[dict]:
+        """Rows (without ``id``) for a (B, 3, S, S) batch, in batches of ``config.batch_size``."""
+        rows = []
+        for start in range(0, pixel_values.shape[0], self.config.batch_size):
+            probs, c_l = self.distributions(pixel_values[start:start + self.config.batch_size])
+            rows.extend(score_rows(probs, c_l, self.config))
+        return rows
+
+    def score_images(self, images: list) -> list[dict]:
+        """Rows (without ``id``) for PIL images of any size and mode."""
+        rows = []
+        for start in range(0, len(images), self.config.batch_size):
+            rows.extend(self.score_pixel_values(self.pixel_values(images[start:start + self.config.batch_size])))
+        return rows
+
+    def pixel_values(self, images: list) -> torch.Tensor:
+        """PIL images -> (B, 3, S, S) on the scorer's device (the model's own transform)."""
+        return torch.stack([self.model.image_transform(im) for im in images]).to(self.device)
