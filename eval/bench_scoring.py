@@ -42,6 +42,8 @@ REPO = Path(__file__).resolve().parents[1]
 #: images per batch / timed repeats (the larger model gets fewer: a CPU minute per method run).
 MODELS = {
     "tiny": ("tiny", {}, 8, 3),
+    # the architecture the CPU recipe trains (recipes/tiny_cpu.yaml): conv tower at 128 px, LLM width 128
+    "tiny_cpu": ("tiny_cpu", {}, 8, 3),
     # the paper's token layout (448 px -> 1024 patches -> 256 merged image tokens, so the shared
     # prefix outweighs each prompt's suffix as with EVA-g + LLaMA-2-7B) on a CPU-sized LLM
     "paper_layout": ("tiny", {"vision.image_size": 448, "vision.timm_kwargs": {"img_size": 448},

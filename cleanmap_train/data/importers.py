@@ -25,6 +25,7 @@ from pathlib import Path
 
 from PIL import Image
 
+from ..config import jsonl_objects
 from ..factors import FACTOR_KEYS, FACTORS, SCORE_MAX, SCORE_MIN
 from .schema import HUMAN_CONFIDENCE, METADATA_COLUMNS, check_score, check_timestamp, empty_row
 
@@ -86,18 +87,7 @@ def read_records(path: str | Path) -> Iterator[tuple[int, dict | None, str | Non
     except (OSError, UnicodeDecodeError) as e:
         raise AnnotationError([f"{path}: cannot read the file ({e})"]) from None
     if fmt == "jsonl":
-        for i, line in enumerate(text.splitlines(), start=1):
-            if not line.strip():
-                continue
-            try:
-                obj = json.loads(line)
-            except json.JSONDecodeError as e:
-                yield i, None, f"not valid JSON ({e.msg} at column {e.colno})"
-                continue
-            if not isinstance(obj, dict):
-                yield i, None, f"expected a JSON object, got {type(obj).__name__}"
-                continue
-            yield i, obj, None
+        yield from jsonl_objects(text.splitlines())
         return
     reader = csv.DictReader(io.StringIO(text), restkey="__extra__")
     if reader.fieldnames is None:

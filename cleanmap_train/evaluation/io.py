@@ -21,6 +21,7 @@ from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
+from ..config import jsonl_objects
 from ..factors import FACTOR_KEYS, LANE_WEIGHT, SCORE_MAX, SCORE_MIN, check_factor_key, default_weights
 
 #: File suffixes understood by :func:`read_table`.
@@ -50,16 +51,10 @@ class Record:
 def _read_jsonl(path: Path, name: str) -> list[Record]:
     records = []
     with path.open(encoding="utf-8") as fh:
-        for line_no, line in enumerate(fh, start=1):
-            if not line.strip():
-                continue
+        for line_no, data, problem in jsonl_objects(fh):
             where = f"{name} line {line_no}"
-            try:
-                data = json.loads(line)
-            except json.JSONDecodeError as e:
-                raise EvaluationInputError(f"{where}: not valid JSON ({e.msg})") from None
-            if not isinstance(data, dict):
-                raise EvaluationInputError(f"{where}: expected a JSON object, got {type(data).__name__}")
+            if problem:
+                raise EvaluationInputError(f"{where}: {problem}")
             records.append(Record(where, data))
     return records
 

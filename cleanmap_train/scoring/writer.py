@@ -18,6 +18,8 @@ import os
 from collections.abc import Iterable
 from pathlib import Path
 
+from ..config import jsonl_objects
+
 SHARD_GLOB = ".shard-*-of-*.jsonl"
 #: The columns of a written row, in order; error rows have only ``id`` and ``error``.
 ROW_COLUMNS = ("id", "factors", "distributions", "c_l", "visibility", "gcs", "dpcs", "error")
@@ -54,14 +56,10 @@ def read_jsonl(path: str | Path) -> list[dict]:
     data = p.read_bytes()
     complete = data[: data.rfind(b"\n") + 1]
     rows = []
-    for n, line in enumerate(complete.decode("utf-8", errors="replace").splitlines(), 1):
-        if not line.strip():
-            continue
-        try:
-            row = json.loads(line)
-        except json.JSONDecodeError as e:
-            raise OutputError(f"{p} line {n}: not a JSON row ({e}); is this a `cleanmap score` output?") from None
-        if not isinstance(row, dict) or not isinstance(row.get("id"), str):
+    for n, row, problem in jsonl_objects(complete.decode("utf-8", errors="replace").splitlines()):
+        if problem:
+            raise OutputError(f"{p} line {n}: {problem}; is this a `cleanmap score` output?")
+        if not isinstance(row.get("id"), str):
             raise OutputError(f"{p} line {n}: a row needs a string 'id'")
         rows.append(row)
     return rows

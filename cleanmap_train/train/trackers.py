@@ -12,6 +12,7 @@ import json
 import os
 from pathlib import Path
 
+from ..config import jsonl_objects
 from .recipe import TrackingSection
 
 METRICS_NAME = "metrics.jsonl"
@@ -29,15 +30,12 @@ class MetricsLog:
         if not self.enabled or not self.path.is_file():
             return
         kept = []
-        for n, line in enumerate(self.path.read_text().splitlines(), 1):
-            if not line.strip():
-                continue
-            try:
-                rec = json.loads(line)
-            except json.JSONDecodeError as e:
-                raise ValueError(f"{self.path} line {n}: not JSON: {e}") from None
+        lines = self.path.read_text().splitlines()
+        for n, rec, problem in jsonl_objects(lines):
+            if problem:
+                raise ValueError(f"{self.path} line {n}: {problem}")
             if rec.get("step", 0) <= step:
-                kept.append(line)
+                kept.append(lines[n - 1])
         self.path.write_text("".join(k + "\n" for k in kept))
 
     def write(self, record: dict) -> None:
