@@ -11,7 +11,11 @@
 # Measured on synthetic data (those 2,000 images at 128 px; an otherwise idle 2-core machine,
 # 2026-12-13): 8 min 19 s wall in all, 2.59 steps/s, 41 examples/s, peak RSS 1.3 GiB; training
 # loss 5.91 (step 10) -> 0.60 (step 1200); held-out (60 rows x 6 tasks) loss 0.56, mean absolute
-# score error 1.63, lane-clarity accuracy 0.85. Synthetic results, not the paper's.
+# score error 1.63, lane-clarity accuracy 0.85. On 300 other images (seed 1), SRCC of E[S] with
+# the labels: visibility 0.84, but blur 0.18, illumination 0.20, degradation 0.19, occlusion 0.32,
+# whose errors exceed those of always answering the median label: in this budget the model learns
+# lane visibility, not the severity factors (2,000 steps: 0.88 and 0.15-0.42). Synthetic results,
+# not the paper's.
 
 model:                             # which architecture, how it starts, what trains
   architecture: tiny_cpu           # random lcnet_050 tower at 128 px + tiny LLaMA + local tiny tokenizer

@@ -4,7 +4,10 @@
 * ``eval_mae``: for the factor tasks, the 11 answers "0" .. "10" are scored as whole sequences
   (sum of the log-probabilities of their tokens and the EOS, so "1" and "10" differ), softmaxed
   into P(S = i), and the expected score E[S] is compared with the label on the prompt's scale:
-  mean |E[S] - label|. Also per task (``eval_mae/<task>``).
+  mean |E[S] - label|. Also per task (``eval_mae/<task>``), beside ``eval_mae_median/<task>``, the
+  error of always answering the task's median held-out label (what a model that ignores the image
+  could reach), and ``eval_srcc/<task>``, the Spearman rank correlation of E[S] with the labels
+  (``scipy.stats.spearmanr``; absent when either side is constant).
 * ``eval_lane_clarity_acc``: for the lane-clarity task, whether the labelled word ("clear" /
   "unclear") is the likelier of the two.
 
@@ -14,9 +17,11 @@ answer probabilities with prefix caching and adds VACW / DPCS).
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 from accelerate.utils import DistributedType
+from scipy.stats import spearmanr
 
 from .. import confidence
 from ..factors import FACTOR_KEYS, LANE_CLARITY_NEGATIVE, LANE_CLARITY_POSITIVE, SCORE_MAX, SCORE_MIN
@@ -82,6 +87,8 @@ def evaluate(model, prompt_tokenizer: PromptTokenizer, dataset, batch_size: int,
     n_proc = accelerator.num_processes
     per_proc = -(-len(dataset) // n_proc)
     idx = [i if i < len(dataset) else -1 for i in range(accelerator.process_index, per_proc * n_proc, n_proc)]
+    # per local example: (task index, E[S], label), task -1 where the example is no factor task
+    scored = torch.full((len(idx), 3), -1.0, dtype=torch.float64, device=device)
     for start in range(0, len(idx), batch_size):
         chunk = idx[start:start + batch_size]
         items = [dataset[i if i >= 0 else 0] for i in chunk]
@@ -111,12 +118,15 @@ def evaluate(model, prompt_tokenizer: PromptTokenizer, dataset, batch_size: int,
                     t = tasks.index(items[j]["task"])
                     sums[t, 2] += weight[j] * abs(e - float(items[j]["answer"]))
                     sums[t, 3] += weight[j]
+                    if weight[j]:
+                        scored[start + j] = torch.tensor([t, e, float(items[j]["answer"])], dtype=torch.float64)
             else:
                 for c, j in zip(cand.argmax(-1).tolist(), sel, strict=True):
                     t = tasks.index("lane_clarity")
                     sums[t, 4] += weight[j] * float(candidates[c] == items[j]["answer"])
                     sums[t, 5] += weight[j]
     sums = accelerator.reduce(sums, reduction="sum")
+    scored = accelerator.gather(scored).cpu().numpy()  # every process holds per_proc rows
     net.train(was_training)
     total = sums.sum(0)
     metrics = {"eval_loss": float(total[0] / total[1].clamp(min=1)), "eval_examples": int(len(dataset))}
@@ -127,4 +137,8 @@ def evaluate(model, prompt_tokenizer: PromptTokenizer, dataset, batch_size: int,
     for t, name in enumerate(tasks):
         if sums[t, 3] > 0:
             metrics[f"eval_mae/{name}"] = float(sums[t, 2] / sums[t, 3])
+            expected, labels = scored[scored[:, 0] == t, 1], scored[scored[:, 0] == t, 2]
+            metrics[f"eval_mae_median/{name}"] = float(np.abs(labels - np.median(labels)).mean())
+            if np.ptp(expected) > 0 and np.ptp(labels) > 0:
+                metrics[f"eval_srcc/{name}"] = float(spearmanr(expected, labels).statistic)
     return metrics

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import shutil
 
+import numpy as np
 import pytest
 import torch
 from accelerate.utils import set_seed
@@ -13,6 +14,7 @@ from safetensors.torch import load_file
 from cleanmap_train.model import CleanMapModel, load_architecture
 from cleanmap_train.train import train
 from cleanmap_train.train.checkpoint import list_checkpoints
+from cleanmap_train.train.samples import training_sets
 from cleanmap_train.train.trackers import read_metrics
 
 
@@ -30,6 +32,12 @@ def test_loss_falls_trainable_set_and_frozen_tower(tmp_path, dataset_dir, tiny_r
     assert max(r["lr"] for r in log) <= 3e-3
     assert {"eval_loss", "eval_mae", "eval_lane_clarity_acc"} <= set(log[-1])
     assert 0.0 <= log[-1]["eval_mae"] <= 10.0
+    # the reference error of answering the median held-out label, from the held-out labels alone
+    _, held_out = training_sets(recipe.data, result_transform(recipe))
+    labels = np.array([float(ex.answer) for ex in held_out.examples if ex.task == "visibility"])
+    assert log[-1]["eval_mae_median/visibility"] == pytest.approx(np.abs(labels - np.median(labels)).mean())
+    if np.ptp(labels) > 0 and "eval_srcc/visibility" in log[-1]:
+        assert -1.0 <= log[-1]["eval_srcc/visibility"] <= 1.0
     # the final model opens directly; frozen tower bit-identical to a fresh seeded build
     final = CleanMapModel.from_pretrained(result.final_dir)
     fresh = _fresh_model(recipe)
@@ -41,6 +49,11 @@ def test_loss_falls_trainable_set_and_frozen_tower(tmp_path, dataset_dir, tiny_r
     assert not torch.equal(fresh.projector.proj.weight, final.projector.proj.weight)
     summary = json.loads((tmp_path / "run" / "train_summary.json").read_text())
     assert summary["steps"] == 30 and summary["samples_per_second"] > 0
+
+
+def result_transform(recipe):
+    """The image transform of the recipe's architecture (what the run's datasets used)."""
+    return _fresh_model(recipe).image_transform
 
 
 def _fresh_model(recipe):
