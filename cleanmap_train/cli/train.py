@@ -67,10 +67,25 @@ def run_train(args) -> int:
     if result.last_log:
         print(f"last training loss {result.last_log['loss']:.4f}")
     if result.eval_metrics:
-        print("held-out: " + ", ".join(f"{k}={v:.4f}" if isinstance(v, float) else f"{k}={v}"
-                                       for k, v in result.eval_metrics.items()))
+        print(held_out_report(result.eval_metrics))
     print(f"model: {result.final_dir}")
     return 0
+
+
+def held_out_report(metrics: dict) -> str:
+    """The run-level held-out metrics on one line, then a table of the per-task ones
+    (``eval_mae/<task>``, ``eval_mae_median/<task>``, ``eval_srcc/<task>``)."""
+    overall = {k: v for k, v in metrics.items() if "/" not in k}
+    lines = ["held-out: " + ", ".join(f"{k}={v:.4f}" if isinstance(v, float) else f"{k}={v}"
+                                      for k, v in overall.items())]
+    tasks = sorted({k.split("/", 1)[1] for k in metrics if k.startswith("eval_mae/")})
+    if tasks:
+        lines.append(f"{'task':<18}{'MAE of E[S]':>12}{'MAE of median':>15}{'SRCC':>8}")
+        for t in tasks:
+            srcc = metrics.get(f"eval_srcc/{t}")
+            lines.append(f"{t:<18}{metrics[f'eval_mae/{t}']:>12.3f}{metrics.get(f'eval_mae_median/{t}', float('nan')):>15.3f}"
+                         f"{'-' if srcc is None else f'{srcc:.3f}':>8}")
+    return "\n".join(lines)
 
 
 def run_model_info(args) -> int:

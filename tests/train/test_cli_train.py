@@ -70,3 +70,15 @@ def test_model_info_reports_the_paper_memory(tmp_path, capsys):
     est = json.loads((tmp_path / "m.json").read_text())
     assert est["llm_params"] == 6_738_415_616 and est["num_image_tokens"] == 256
     assert main(["model", "info", "--arch", "nope"]) == 2
+
+
+def test_held_out_report_puts_each_task_beside_the_median_answer():
+    from cleanmap_train.cli.train import held_out_report
+
+    text = held_out_report({"eval_loss": 0.5, "eval_examples": 360, "eval_mae": 1.5,
+                            "eval_mae/blur_day": 1.28, "eval_mae_median/blur_day": 0.88, "eval_srcc/blur_day": 0.2,
+                            "eval_mae/visibility": 1.4, "eval_mae_median/visibility": 3.2})
+    lines = text.splitlines()
+    assert lines[0] == "held-out: eval_loss=0.5000, eval_examples=360, eval_mae=1.5000"
+    assert lines[2].split() == ["blur_day", "1.280", "0.880", "0.200"]
+    assert lines[3].split() == ["visibility", "1.400", "3.200", "-"]  # no SRCC: a constant side
