@@ -14,7 +14,11 @@ A saved directory (``save_pretrained``) is self-describing::
     vision_tower.safetensors    only if the tower was random or trained
     llm_base/                   only if the base LLM was random (an HF model directory)
 
-A frozen pretrained tower/LLM is referenced by its path, not copied.
+A frozen pretrained tower/LLM is referenced by its path, not copied, unless
+``save_pretrained(..., include_base=True)`` asks for a self-contained directory. After
+:meth:`CleanMapModel.merge_lora` (peft ``merge_and_unload``, for deployment) the LLM has no
+adapter: the directory holds the merged LLM in ``llm_base/``, the tower, ``projector.safetensors``
+and ``"adapter": null``, and :meth:`CleanMapModel.from_pretrained` opens it without peft.
 """
 
 from __future__ import annotations
@@ -80,6 +84,16 @@ def build_llm(cfg: CleanMapConfig, init: Init, source: str | Path | None = None)
     return model
 
 
+def is_quantized(llm) -> bool:
+    """True when the (possibly peft-wrapped) LLM holds quantized base weights."""
+    base = llm.get_base_model() if hasattr(llm, "get_base_model") else llm
+    if getattr(base, "is_loaded_in_8bit", False) or getattr(base, "is_loaded_in_4bit", False):
+        return True
+    if getattr(base, "is_quantized", False) or getattr(base, "hf_quantizer", None) is not None:
+        return True
+    return getattr(getattr(base, "config", None), "quantization_config", None) is not None
+
+
 def base_state_dict(module: nn.Module, prefix: str = "") -> dict[str, torch.Tensor]:
     """State dict of a peft-wrapped model's *base* weights, in the unwrapped model's key names.
 
@@ -104,7 +118,8 @@ class CleanMapModel(nn.Module):
     Attributes:
         config: the :class:`CleanMapConfig`.
         init: ``"random"`` or ``"pretrained"`` (how the base weights were made).
-        vision_tower: the timm tower; ``projector``: :class:`LinearProjector`; ``llm``: the PeftModel.
+        vision_tower: the timm tower; ``projector``: :class:`LinearProjector`; ``llm``: the PeftModel
+            (a plain causal LM once :meth:`merge_lora` has merged the adapter).
         tokenizer: HF tokenizer, pad != eos. ``prompt_tokenizer``: :class:`PromptTokenizer`.
         image_transform: PIL image (any size/mode) -> (3, S, S) float tensor.
         num_image_tokens: merged visual tokens per image (paper: 256).
@@ -112,7 +127,7 @@ class CleanMapModel(nn.Module):
 
     def __init__(self, config: CleanMapConfig, init: Init, vision_tower: nn.Module, llm_base: nn.Module,
                  tokenizer, projector_state: dict | None = None, adapter_dir: str | Path | None = None,
-                 trainable: bool = True):
+                 trainable: bool = True, lora: bool = True):
         super().__init__()
         self.config = config
         self.init = init
@@ -126,7 +141,12 @@ class CleanMapModel(nn.Module):
         self.tokenizer = tokenizer
         self.prompt_tokenizer = PromptTokenizer(tokenizer, config.template, self.num_image_tokens)
         self.image_transform = ImageTransform(vision_tower, config.vision)
-        if adapter_dir is None:
+        if not lora:  # an LLM with LoRA already merged into it (a deployment export)
+            if trainable:
+                raise ValueError("a model with merged LoRA has no adapter to train; open it with trainable=False")
+            self.llm = llm_base
+            self.llm.requires_grad_(False)
+        elif adapter_dir is None:
             lora = config.lora
             peft_cfg = PeftLoraConfig(r=lora.r, lora_alpha=lora.alpha, lora_dropout=lora.dropout,
                                       target_modules=list(lora.target_modules),
@@ -151,6 +171,30 @@ class CleanMapModel(nn.Module):
             if want is not None and getattr(tokenizer, name) != want:
                 raise ValueError(f"tokenizer {name} {getattr(tokenizer, name)} differs from the LLM config's {want}")
 
+    @property
+    def lora_merged(self) -> bool:
+        """True when the LLM is a plain causal LM with the adapter merged in (see :meth:`merge_lora`)."""
+        return not isinstance(self.llm, PeftModel)
+
+    @property
+    def base_llm(self) -> nn.Module:
+        """The causal LM under the LoRA wrapper (the LLM itself once merged)."""
+        return self.llm if self.lora_merged else self.llm.get_base_model()
+
+    def merge_lora(self) -> CleanMapModel:
+        """Merge LoRA into the base weights in place (peft ``merge_and_unload``) for deployment.
+
+        Refused on a quantized base (merging into quantized weights loses the adapter's precision)
+        and on a model already merged. Every parameter is frozen afterwards. Returns ``self``.
+        """
+        if self.lora_merged:
+            raise ValueError("the LoRA adapter is already merged into the LLM")
+        if is_quantized(self.llm):
+            raise ValueError("the base LLM is quantized; merging LoRA into quantized weights is refused")
+        self.llm = self.llm.merge_and_unload()
+        self.requires_grad_(False)  # a merged model is for inference: nothing is left to train
+        return self
+
     @classmethod
     def from_config(cls, cfg: CleanMapConfig, init: Init = "random") -> CleanMapModel:
         """Build from an architecture. ``init="random"``: explicit random tower + LLM;
@@ -162,21 +206,30 @@ class CleanMapModel(nn.Module):
         tokenizer = load_tokenizer(cfg.template, cfg.llm.name_or_path)
         return cls(cfg, init, tower, llm, tokenizer)
 
-    def save_pretrained(self, directory: str | Path) -> Path:
-        """Write a self-contained model directory (see the module docstring); returns it."""
+    def save_pretrained(self, directory: str | Path, include_base: bool = False) -> Path:
+        """Write a model directory (see the module docstring); returns it.
+
+        ``include_base=True`` also copies a frozen pretrained tower and base LLM into it, so that
+        it opens with nothing else (an export); a merged model always holds them.
+        """
         d = Path(directory)
         d.mkdir(parents=True, exist_ok=True)
-        save_tower = self.init == "random" or not self.config.vision.frozen
-        save_base = self.init == "random"
+        merged = self.lora_merged
+        save_tower = include_base or merged or self.init == "random" or not self.config.vision.frozen
+        save_base = include_base or merged or self.init == "random"
         weights = {"vision_tower": VISION_WEIGHTS if save_tower else None,
-                   "llm_base": "llm_base" if save_base else None,
-                   "adapter": "adapter", "projector": f"adapter/{PROJECTOR_WEIGHTS}"}
-        self.llm.save_pretrained(str(d / "adapter"), save_embedding_layers=False)
-        save_file(_plain(self.projector.state_dict()), str(d / "adapter" / PROJECTOR_WEIGHTS))
+                   "llm_base": "llm_base" if save_base else None}
+        if merged:
+            weights.update(adapter=None, projector=PROJECTOR_WEIGHTS, lora_merged=True)
+            save_file(_plain(self.projector.state_dict()), str(d / PROJECTOR_WEIGHTS))
+        else:
+            weights.update(adapter="adapter", projector=f"adapter/{PROJECTOR_WEIGHTS}")
+            self.llm.save_pretrained(str(d / "adapter"), save_embedding_layers=False)
+            save_file(_plain(self.projector.state_dict()), str(d / "adapter" / PROJECTOR_WEIGHTS))
         if save_tower:
             save_file(_plain(self.vision_tower.state_dict()), str(d / VISION_WEIGHTS))
         if save_base:
-            base = self.llm.get_base_model()
+            base = self.base_llm
             (d / "llm_base").mkdir(exist_ok=True)
             base.config.save_pretrained(str(d / "llm_base"))
             save_file(_plain(base_state_dict(base)), str(d / "llm_base" / "model.safetensors"),
@@ -208,11 +261,14 @@ class CleanMapModel(nn.Module):
         base_dir = d / weights["llm_base"] if weights.get("llm_base") else None
         llm = build_llm(cfg, "pretrained", source=base_dir)
         tokenizer = load_tokenizer(cfg.template, cfg.llm.name_or_path, directory=d / "tokenizer")
-        projector_path = d / weights["projector"]
+        projector_path = d / str(weights.get("projector"))
         if not projector_path.is_file():
             raise FileNotFoundError(f"{projector_path}: projector weights are missing")
+        merged = weights.get("adapter") is None
+        if merged and base_dir is None:
+            raise ValueError(f"{cfg_path}: a merged model (\"adapter\": null) needs its LLM in 'llm_base'")
         return cls(cfg, init, tower, llm, tokenizer, projector_state=load_file(str(projector_path)),
-                   adapter_dir=d / weights["adapter"], trainable=trainable)
+                   adapter_dir=None if merged else d / weights["adapter"], trainable=trainable, lora=not merged)
 
     # ------------------------------------------------------------------ behaviour
     @property
@@ -227,7 +283,7 @@ class CleanMapModel(nn.Module):
 
     def gradient_checkpointing_enable(self) -> None:
         """Recompute LLM (and a trained tower's) activations in backward to save memory."""
-        self.llm.get_base_model().gradient_checkpointing_enable(
+        self.base_llm.gradient_checkpointing_enable(
             gradient_checkpointing_kwargs={"use_reentrant": False})
         if not self.config.vision.frozen and hasattr(self.vision_tower, "set_grad_checkpointing"):
             self.vision_tower.set_grad_checkpointing(True)

@@ -26,10 +26,10 @@ from pathlib import Path
 import numpy as np
 import torch
 from PIL import Image
-from safetensors.torch import save_file
 
 from ..config import to_dict
-from .loaders import CONFIG_NAME, MERGED_PROJECTOR, MLLM_MODEL_TYPE, load_scorer, open_mllm, read_model_config
+from ..model.mllm import is_quantized
+from .loaders import CONFIG_NAME, MLLM_MODEL_TYPE, load_scorer, open_mllm, read_model_config
 from .scorer import Scorer
 from .settings import ScoringConfig
 
@@ -77,56 +77,6 @@ def resolve_checkpoint(path: str | Path) -> Path:
         if (cand / CONFIG_NAME).is_file():
             return cand
     raise ExportError(f"{p}: no {CONFIG_NAME} here or in {p / 'model'}; not a checkpoint or model directory")
-
-
-def is_quantized(llm) -> bool:
-    """True when the (possibly peft-wrapped) LLM holds quantized base weights."""
-    base = llm.get_base_model() if hasattr(llm, "get_base_model") else llm
-    if getattr(base, "is_loaded_in_8bit", False) or getattr(base, "is_loaded_in_4bit", False):
-        return True
-    if getattr(base, "is_quantized", False) or getattr(base, "hf_quantizer", None) is not None:
-        return True
-    return getattr(getattr(base, "config", None), "quantization_config", None) is not None
-
-
-def _plain(state: dict) -> dict:
-    return {k: v.detach().contiguous().cpu() for k, v in state.items()}
-
-
-def _complete_weights(model, directory: Path) -> None:
-    """Copy into ``directory`` the tower / base LLM that ``save_pretrained`` only referenced by path."""
-    from ..model.mllm import VISION_WEIGHTS, base_state_dict
-
-    cfg_path = directory / CONFIG_NAME
-    data = json.loads(cfg_path.read_text())
-    weights = data["weights"]
-    if not weights.get("vision_tower"):
-        save_file(_plain(model.vision_tower.state_dict()), str(directory / VISION_WEIGHTS))
-        weights["vision_tower"] = VISION_WEIGHTS
-    if not weights.get("llm_base"):
-        base = model.llm.get_base_model()
-        (directory / "llm_base").mkdir(exist_ok=True)
-        base.config.save_pretrained(str(directory / "llm_base"))
-        save_file(_plain(base_state_dict(base)), str(directory / "llm_base" / "model.safetensors"),
-                  metadata={"format": "pt"})
-        weights["llm_base"] = "llm_base"
-    cfg_path.write_text(json.dumps(data, indent=2) + "\n")
-
-
-def _save_merged(model, directory: Path) -> None:
-    """Merge LoRA into the base (peft ``merge_and_unload``) and write the adapter-free directory."""
-    from ..model.mllm import VISION_WEIGHTS
-
-    merged = model.llm.merge_and_unload()
-    directory.mkdir(parents=True, exist_ok=True)
-    merged.save_pretrained(str(directory / "llm_base"))
-    save_file(_plain(model.vision_tower.state_dict()), str(directory / VISION_WEIGHTS))
-    save_file(_plain(model.projector.state_dict()), str(directory / MERGED_PROJECTOR))
-    model.tokenizer.save_pretrained(str(directory / "tokenizer"))
-    data = model.config.to_dict()
-    data["weights"] = {"vision_tower": VISION_WEIGHTS, "llm_base": "llm_base", "adapter": None,
-                       "projector": MERGED_PROJECTOR, "init": model.init, "lora_merged": True}
-    (directory / CONFIG_NAME).write_text(json.dumps(data, indent=2) + "\n")
 
 
 def _check_self_contained(directory: Path, needs_tokenizer: bool = True) -> list[str]:
@@ -210,8 +160,8 @@ def export_checkpoint(checkpoint: str | Path, out: str | Path, *, merge_lora: bo
     if merge_lora and is_quantized(model.llm):
         raise ExportError(f"{src}: the base LLM is quantized; merging LoRA into quantized weights is refused "
                           "(export without --merge-lora)")
-    if merge_lora and not hasattr(model.llm, "merge_and_unload"):
-        raise ExportError(f"{src}: the LLM has no LoRA adapter to merge (already merged?)")
+    if merge_lora and model.lora_merged:
+        raise ExportError(f"{src}: the LLM has no LoRA adapter to merge (already merged)")
 
     # the reference: the checkpoint as it is, scored in float32. A float32 model is scored as
     # loaded; any other is scored from a second copy, so the export keeps its own dtypes.
@@ -222,10 +172,8 @@ def export_checkpoint(checkpoint: str | Path, out: str | Path, *, merge_lora: bo
 
     def write(tmp: Path) -> None:
         if merge_lora:
-            _save_merged(model, tmp)
-        else:
-            model.save_pretrained(tmp)
-            _complete_weights(model, tmp)
+            model.merge_lora()
+        model.save_pretrained(tmp, include_base=True)
         config.save(tmp)
 
     return _write_and_verify(src, out, write, reference, parity_cfg, images, tolerance, device, report)

@@ -7,9 +7,8 @@ the loader registered for it. The MLLM (``cleanmap_mllm``) is registered here; a
 returns an object with ``config`` (a :class:`ScoringConfig`) and ``score_images(images) -> rows``
 (rows as built by :func:`cleanmap_train.scoring.rows.score_rows`).
 
-A directory exported with ``--merge-lora`` holds the merged LLM and ``"adapter": null``; until
-the model package opens such directories itself (docs/requests-for-model.md, item 1),
-:func:`open_mllm` builds that model here from the model package's own parts.
+A directory exported with ``--merge-lora`` holds the merged LLM and ``"adapter": null``;
+``CleanMapModel.from_pretrained`` opens it without peft.
 """
 
 from __future__ import annotations
@@ -25,8 +24,6 @@ from .settings import ScoringConfig
 ScorerLoader = Callable[[Path, ScoringConfig, Any], Any]
 CONFIG_NAME = "config.json"
 MLLM_MODEL_TYPE = "cleanmap_mllm"
-#: Where an export without an adapter keeps the projector weights.
-MERGED_PROJECTOR = "projector.safetensors"
 
 _LOADERS: dict[str, ScorerLoader] = {}
 #: Model types whose loader another package registers; imported on first use, so that
@@ -79,45 +76,7 @@ def open_mllm(directory: str | Path):
     """A :class:`~cleanmap_train.model.CleanMapModel` from its directory, merged exports included."""
     from ..model import CleanMapModel
 
-    d = Path(directory)
-    data = read_model_config(d)
-    weights = data.get("weights")
-    if not isinstance(weights, dict) or weights.get("adapter") is not None:
-        return CleanMapModel.from_pretrained(d)
-    return _open_merged(d, data)
-
-
-def _open_merged(d: Path, data: dict):
-    """A merged-LoRA export: base weights = merged weights, no adapter (LLM without peft)."""
-    from safetensors.torch import load_file
-
-    from ..model import CleanMapModel
-    from ..model.configs import config_from_dict
-    from ..model.mllm import build_llm
-    from ..model.template import load_tokenizer
-    from ..model.vision import create_tower
-
-    data = dict(data)
-    weights = data.pop("weights")
-    cfg = config_from_dict(data, str(d / CONFIG_NAME))
-    files = {"vision tower": d / str(weights.get("vision_tower")), "LLM": d / str(weights.get("llm_base")),
-             "projector": d / str(weights.get("projector"))}
-    for what, path in files.items():
-        if not path.exists():
-            raise FileNotFoundError(f"{path}: {what} weights of the merged export are missing")
-    tower = create_tower(cfg.vision, pretrained=False)
-    try:
-        tower.load_state_dict(load_file(str(files["vision tower"])), strict=True)
-    except RuntimeError as e:
-        raise ValueError(f"{files['vision tower']}: weights do not match the tower: {e}") from None
-    llm = build_llm(cfg, "pretrained", source=files["LLM"])
-    tokenizer = load_tokenizer(cfg.template, None, directory=d / "tokenizer")
-    # CleanMapModel always wraps its LLM in LoRA; a fresh LoRA is removed again with peft's
-    # unload() (no merge), leaving exactly the merged weights that were loaded.
-    model = CleanMapModel(cfg, weights.get("init", "pretrained"), tower, llm, tokenizer,
-                          projector_state=load_file(str(files["projector"])), trainable=False)
-    model.llm = model.llm.unload()
-    return model.eval()
+    return CleanMapModel.from_pretrained(directory)
 
 
 def _load_mllm_scorer(directory: Path, config: ScoringConfig, device):

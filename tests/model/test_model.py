@@ -164,6 +164,11 @@ def test_pretrained_init_loads_strictly(tmp_path):
     d = m.save_pretrained(tmp_path / "saved")
     assert not (d / "llm_base").exists() and not (d / "vision_tower.safetensors").exists()
     assert CleanMapModel.from_pretrained(d).num_image_tokens == 16
+    # ... unless a self-contained directory is asked for (an export)
+    full = m.save_pretrained(tmp_path / "full", include_base=True)
+    assert (full / "llm_base" / "model.safetensors").is_file() and (full / "vision_tower.safetensors").is_file()
+    weights = json.loads((full / "config.json").read_text())["weights"]
+    assert (weights["vision_tower"], weights["llm_base"]) == ("vision_tower.safetensors", "llm_base")
     # position embeddings are interpolated when 112-px weights load at 224 px
     big = load_architecture("tiny", {"vision": {"image_size": 224, "timm_kwargs": {"img_size": 224},
                                                 "pretrained_path": str(tmp_path / "tower.safetensors")}})
@@ -224,3 +229,31 @@ def test_pad_token_must_exist_and_differ_from_eos():
         load_tokenizer(TemplateConfig(tokenizer="tiny", pad_token="<zzz>"), None)
     with pytest.raises(ValueError, match="llm.name_or_path is not set"):
         load_tokenizer(TemplateConfig(tokenizer="llm"), None)
+
+
+def test_merge_lora_saves_and_opens_without_peft(tmp_path):
+    torch.manual_seed(2)
+    m = CleanMapModel.from_config(load_architecture("tiny"), init="random").eval()
+    with torch.no_grad():  # a trained-looking adapter: LoRA B starts at zero, which would merge to nothing
+        for name, p in m.llm.named_parameters():
+            if "lora_B" in name:
+                p.normal_(0, 0.05)
+    batch = m.tokenize(["Rate fog."], ["4"])
+    px = torch.rand(1, 3, 112, 112)
+    with torch.no_grad():
+        before = m(px, **batch).logits
+        assert not m.lora_merged
+        m.merge_lora()
+        assert m.lora_merged and not m.trainable_parameter_names()
+        torch.testing.assert_close(m(px, **batch).logits, before, atol=1e-5, rtol=0)
+    with pytest.raises(ValueError, match="already merged"):
+        m.merge_lora()
+    d = m.save_pretrained(tmp_path / "merged")
+    weights = json.loads((d / "config.json").read_text())["weights"]
+    assert weights["adapter"] is None and weights["lora_merged"] and not (d / "adapter").exists()
+    back = CleanMapModel.from_pretrained(d)
+    assert back.lora_merged and not hasattr(back.llm, "peft_config")
+    with torch.no_grad():
+        torch.testing.assert_close(back(px, **batch).logits, before, atol=1e-5, rtol=0)
+    with pytest.raises(ValueError, match="no adapter to train"):
+        CleanMapModel.from_pretrained(d, trainable=True)
