@@ -8,6 +8,8 @@ whichever model wrote it. The score runner, export and the benchmarks use this s
 
 from __future__ import annotations
 
+from abc import ABC, abstractmethod
+
 import numpy as np
 import torch
 
@@ -25,7 +27,7 @@ def resolve_device(name: str) -> torch.device:
     return torch.device(name)
 
 
-class BaseScorer:
+class BaseScorer(ABC):
     """Places ``model`` on the config's device and dtype in eval mode, and turns images into rows.
 
     Args:
@@ -42,9 +44,9 @@ class BaseScorer:
             model = model.to(TORCH_DTYPES[self.config.dtype])
         self.model = model.eval()
 
+    @abstractmethod
     def distributions(self, pixel_values: torch.Tensor) -> tuple[dict[str, np.ndarray], np.ndarray]:
         """``({factor key: (B, 11) P(answer = i)}, (B,) C_L)`` as float64 numpy arrays."""
-        raise NotImplementedError
 
     def score_pixel_values(self, pixel_values: torch.Tensor) -> list[dict]:
         """Rows (without ``id``) for a (B, 3, S, S) batch, in batches of ``config.batch_size``."""

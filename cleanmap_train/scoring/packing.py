@@ -84,23 +84,22 @@ def trie_keys(block: PromptBlock) -> list[tuple[int, ...]]:
     return keys
 
 
-def assign_rows(blocks, rows: int) -> list[list[int]]:
-    """Block indices per row: longest block first, each onto the row that is shortest once it is
-    added (so a block joins the row whose trie already holds most of its suffix, unless that row
-    is much longer). Row length counts shared trie nodes once."""
-    keys = [trie_keys(b) for b in blocks]
+def assign_rows(keys: list[list[tuple[int, ...]]], rows: int) -> list[list[int]]:
+    """Block indices per row from each block's :func:`trie_keys`: longest block first, each onto
+    the row that is shortest once it is added (so a block joins the row whose trie already holds
+    most of its suffix, unless that row is much longer). Row length counts shared nodes once."""
     bins: list[list[int]] = [[] for _ in range(rows)]
     nodes: list[set] = [set() for _ in range(rows)]
-    for i in sorted(range(len(blocks)), key=lambda i: -len(keys[i])):
+    for i in sorted(range(len(keys)), key=lambda i: -len(keys[i])):
         r = min(range(rows), key=lambda r: len(nodes[r].union(keys[i])))
         bins[r].append(i)
         nodes[r].update(keys[i])
     return [sorted(b) for b in bins if b]
 
 
-def row_width(blocks, layout: list[list[int]]) -> int:
+def row_width(keys: list[list[tuple[int, ...]]], layout: list[list[int]]) -> int:
     """Tokens of the longest row (trie nodes, shared ones once)."""
-    return max(len({k for i in row for k in trie_keys(blocks[i])}) for row in layout)
+    return max(len({k for i in row for k in keys[i]}) for row in layout)
 
 
 def choose_rows(blocks, prefix_len: int, hidden: int, intermediate: int) -> int:
@@ -112,9 +111,10 @@ def choose_rows(blocks, prefix_len: int, hidden: int, intermediate: int) -> int:
     every row holds its own copy of the prefix cache (memory the estimate does not count).
     """
     linear = 4 * hidden * hidden + 3 * hidden * intermediate
+    keys = [trie_keys(b) for b in blocks]
 
     def cost(r: int) -> int:
-        width = row_width(blocks, assign_rows(blocks, r))
+        width = row_width(keys, assign_rows(keys, r))
         return r * width * (linear + 2 * hidden * (prefix_len + width))
 
     best = min(range(1, len(blocks) + 1), key=cost)
@@ -151,8 +151,9 @@ class PackedPrompts:
             raise ValueError("no prompt blocks to pack")
         if not 1 <= rows <= len(blocks):
             raise ValueError(f"rows must be in 1..{len(blocks)}, got {rows}")
-        layout = assign_rows(blocks, rows)
-        width = row_width(blocks, layout)
+        keys = [trie_keys(b) for b in blocks]
+        layout = assign_rows(keys, rows)
+        width = row_width(keys, layout)
         n = len(layout)
         ids = torch.full((n, width), pad_id, dtype=torch.long)
         offsets = torch.zeros(n, width, dtype=torch.long)
@@ -163,7 +164,7 @@ class PackedPrompts:
             node_at: dict[tuple[int, ...], int] = {}  # trie key -> position in this row
             for i in row:
                 b = blocks[i]
-                for key in trie_keys(b):
+                for key in keys[i]:
                     if key in node_at:
                         continue  # shared with an earlier block of this row
                     q = len(node_at)
@@ -174,7 +175,7 @@ class PackedPrompts:
                     ids[r, q], offsets[r, q], real[r, q] = key[-1], len(key) - 1, True
                 positions = [node_at[b.suffix_ids]]
                 if b.tree is not None:
-                    positions += [node_at[k] for k in trie_keys(b)[len(b.suffix_ids):]]
+                    positions += [node_at[k] for k in keys[i][len(b.suffix_ids):]]
                 reads[i] = (r, positions)
         union = sorted({q for _, pos in reads.values() for q in pos})
         where = {q: k for k, q in enumerate(union)}

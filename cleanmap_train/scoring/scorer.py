@@ -35,13 +35,9 @@ from .settings import ScoringConfig
 MASKED_ATTENTION = ("sdpa", "eager")
 
 
-def _base_model(llm):
-    return llm.get_base_model() if hasattr(llm, "get_base_model") else llm
-
-
 def _cache_kwarg(llm) -> str:
     """The keyword the causal LM takes its KV cache by (``cache`` in transformers 5, else the old name)."""
-    return "cache" if "cache" in inspect.signature(_base_model(llm).forward).parameters else "past_key_values"
+    return "cache" if "cache" in inspect.signature(llm.forward).parameters else "past_key_values"
 
 
 def prompt_blocks(model, factor_keys: Sequence[str]) -> tuple[list[int], list[PromptBlock]]:
@@ -88,7 +84,7 @@ class Scorer(BaseScorer):
     def __init__(self, model, config: ScoringConfig | None = None, device: str | torch.device | None = None):
         super().__init__(model, config, device)
         model = self.model
-        impl = getattr(_base_model(model.llm).config, "_attn_implementation", "eager")
+        impl = getattr(model.base_llm.config, "_attn_implementation", "eager")
         if impl not in MASKED_ATTENTION:
             raise ValueError(f"attention backend {impl!r} cannot take the packed prompts' 4D mask; "
                              f"load the LLM with attn_implementation in {MASKED_ATTENTION}")
@@ -96,11 +92,11 @@ class Scorer(BaseScorer):
         rows = self.config.prompt_rows or self._auto_rows(blocks)
         self.packed = PackedPrompts.build(blocks, rows=min(rows, len(blocks)),
                                           pad_id=model.tokenizer.pad_token_id or 0)
-        self._cache_kw = _cache_kwarg(model.llm)
+        self._cache_kw = _cache_kwarg(model.base_llm)
         self._embed = model.llm.get_input_embeddings()
 
     def _auto_rows(self, blocks) -> int:
-        cfg = _base_model(self.model.llm).config
+        cfg = self.model.base_llm.config
         hidden = cfg.hidden_size
         prefix_len = len(self.prefix_ids) + int(getattr(self.model, "num_image_tokens", 0))
         return choose_rows(blocks, prefix_len, hidden, getattr(cfg, "intermediate_size", None) or 4 * hidden)
