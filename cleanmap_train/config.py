@@ -11,11 +11,12 @@ import dataclasses
 import json
 import types
 import typing
-from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import Any, TypeVar, Union
 
 import yaml
+
+from .jsonl import jsonl_objects  # noqa: F401 - re-exported: scoring.writer parses its journal with it
 
 T = TypeVar("T")
 
@@ -36,14 +37,13 @@ def _convert(value: Any, tp: Any, where: str) -> Any:
     if origin in (Union, types.UnionType):
         if value is None and type(None) in args:
             return None
-        errors = []
         for arg in args:
             if arg is type(None):
                 continue
             try:
                 return _convert(value, arg, where)
-            except ConfigError as e:
-                errors.append(str(e))
+            except ConfigError:
+                continue  # try the union's next member
         raise ConfigError(f"{where}: {value!r} does not match {_type_name(tp)}")
     if origin is typing.Literal:
         if value not in args:
@@ -178,24 +178,6 @@ def read_json(path: str | Path, error: type[Exception] = ValueError) -> Any:
         return json.loads(Path(path).read_text())
     except json.JSONDecodeError as e:
         raise error(f"{path}: not valid JSON (line {e.lineno}: {e.msg})") from None
-
-
-def jsonl_objects(lines: Iterable[str]) -> Iterator[tuple[int, dict | None, str | None]]:
-    """``(line number, object, None)`` for each JSON-object line of a JSONL text, or
-    ``(line number, None, problem)`` for a line that is not one; blank lines are skipped. Callers
-    raise or collect the problems, naming their file."""
-    for n, line in enumerate(lines, start=1):
-        if not line.strip():
-            continue
-        try:
-            obj = json.loads(line)
-        except json.JSONDecodeError as e:
-            yield n, None, f"not valid JSON ({e.msg} at column {e.colno})"
-            continue
-        if not isinstance(obj, dict):
-            yield n, None, f"expected a JSON object, got {type(obj).__name__}"
-            continue
-        yield n, obj, None
 
 
 def load_yaml(path: str | Path) -> dict:

@@ -51,6 +51,7 @@ def main(argv=None) -> int:
     from cleanmap_train.data.labels import label_confidences
     from cleanmap_train.data.synth import generate_dataset
     from cleanmap_train.evaluation.factor_table import factor_table, factor_table_markdown
+    from cleanmap_train.jsonl import read_jsonl
     from cleanmap_train.scoring import Scorer, ScoringConfig, score_dataset
 
     if not (args.model / "config.json").is_file():
@@ -77,7 +78,7 @@ def main(argv=None) -> int:
         target = args.out / f"scores_{route}.jsonl"
         target.unlink(missing_ok=True)
         score_dataset(Scorer.from_pretrained(args.model, config=config), data, target, progress=False)
-        routes[route] = [json.loads(line) for line in target.read_text().splitlines() if line.strip()]
+        routes[route] = read_jsonl(target)
     main_route = base.lane_clarity_logit
     label_dpcs = label_confidences(data, factor_set=base.factor_keys, variant=base.variant)["dpcs"]
     ids = [str(i) for i in data.select_columns(["id"])["id"]]

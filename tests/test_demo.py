@@ -20,10 +20,10 @@ import pytest
 
 from cleanmap_train.cli import main
 from cleanmap_train.config import ConfigError, from_dict
+from cleanmap_train.data.images import ImageDecodeError, load_image
 from cleanmap_train.data.real_split import heldout_photos, load_real_split
 from cleanmap_train.demo import (
     DemoConfig,
-    ReplayConfidence,
     Stage,
     StageContext,
     load_demo_config,
@@ -31,7 +31,8 @@ from cleanmap_train.demo import (
     run_stages,
 )
 from cleanmap_train.demo.readme import _raw_c_l_lines, scorer_targets
-from cleanmap_train.demo.real_photos import load_rgb, make_images, photo_frame
+from cleanmap_train.demo.real_photos import make_images, photo_frame
+from cleanmap_train.fusion import ReplayConfidence
 from cleanmap_train.fusion.simulator import SimulatedConfidence, Traversal
 
 os.environ.setdefault("WANDB_MODE", "offline")
@@ -372,9 +373,9 @@ def test_photo_inputs_are_checked(tmp_path):
     root = Path(__file__).resolve().parents[1] / "fixtures" / "real_images"
     bad = tmp_path / "broken.jpg"
     bad.write_bytes(b"not a jpeg")
-    with pytest.raises(ValueError, match="broken.jpg: cannot read the photo"):
-        load_rgb(bad)
-    image = load_rgb(root / "udacity_highway" / "test1.jpg", max_side=160)
+    with pytest.raises(ImageDecodeError, match="broken.jpg: cannot read image: cannot identify image file"):
+        load_image(bad)
+    image = np.asarray(load_image(root / "udacity_highway" / "test1.jpg", max_side=160))
     assert image.shape == (90, 160, 3)
     held = {p.id: p for p in heldout_photos(root)}
     frame = photo_frame(held["tusimple_lanenet/image/0000.jpg"], 160)  # the paint mask comes along
@@ -387,7 +388,7 @@ def test_photo_inputs_are_checked(tmp_path):
 
 
 def test_replayed_confidences_leave_the_simulated_geometry_unchanged(tmp_path):
-    """A replay of SimulatedConfidence's own values reproduces its table exactly (rng in step)."""
+    """A replay of SimulatedConfidence's own values reproduces its table exactly (own random streams)."""
     from cleanmap_train.fusion import reproduce
 
     class Recording(SimulatedConfidence):

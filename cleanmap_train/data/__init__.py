@@ -4,6 +4,7 @@ the paper's own data is not public).
 
 Modules:
   * :mod:`.schema`        ``FEATURES`` (datasets.Features) and validation
+  * :mod:`.images`        ``load_image``: the one image decoder (``ImageDecodeError``)
   * :mod:`.scenes`        procedural road scenes with exact lane masks
   * :mod:`.degrade`       one degradation operator per factor (any RGB image)
   * :mod:`.visibility`    the ``visibility`` label measured from pixels
@@ -24,6 +25,8 @@ import importlib
 
 _EXPORTS = {
     "FEATURES": "schema",
+    "ImageDecodeError": "images",
+    "load_image": "images",
     "validate_dataset": "schema",
     "InstructionSample": "instructions",
     "TASKS": "instructions",

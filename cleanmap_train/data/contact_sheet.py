@@ -8,7 +8,6 @@ condition, sorted by visibility.
 
 from __future__ import annotations
 
-import io
 from collections.abc import Sequence
 
 import cv2
@@ -19,6 +18,7 @@ from PIL import Image
 from ..factors import VISIBILITY_KEY
 from .conditions import CONDITION_RECIPES, Plan, Step
 from .degrade import OPERATORS
+from .images import load_image
 from .synth import render_plan
 
 #: (row label, condition, operator, options): one sheet row per operator in its typical condition.
@@ -108,10 +108,8 @@ def dataset_sheet(ds: datasets.Dataset, *, per_condition: int = 8, thumb: int = 
         picks = [idx[round(k * (len(idx) - 1) / max(per_condition - 1, 1))] for k in range(min(per_condition, len(idx)))]
         cells = []
         for i in dict.fromkeys(picks):
-            item = raw[i]["image"]
-            src = io.BytesIO(item["bytes"]) if item.get("bytes") else item["path"]
-            with Image.open(src) as im:
-                img = np.array(im.convert("RGB").resize((thumb, thumb), Image.BILINEAR))
+            im = load_image(raw[i]["image"], f"row {i} (id {meta['id'][i]!r})")
+            img = np.array(im.resize((thumb, thumb), Image.BILINEAR))
             v = "-" if vis[i] is None else str(vis[i])
             cells.append(_cell(img, f"vis {v}  {str(meta['id'][i])[-12:]}"))
         rows.append((cond, cells))

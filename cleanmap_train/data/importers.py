@@ -19,15 +19,13 @@ from __future__ import annotations
 
 import csv
 import io
-import json
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from PIL import Image
-
-from ..config import jsonl_objects
 from ..factors import FACTOR_KEYS, FACTORS, SCORE_MAX, SCORE_MIN
+from ..jsonl import jsonl_objects, write_jsonl
+from .images import load_image
 from .schema import HUMAN_CONFIDENCE, METADATA_COLUMNS, check_score, check_timestamp, empty_row
 
 LANE_CONDITION = "lane_condition"
@@ -154,11 +152,7 @@ def parse_row(raw: dict, images_root: Path, *, csv_text: bool, default_source: s
     if not full.is_file():
         raise ValueError(f"image {image!r} not found under {images_root}")
     data = full.read_bytes()
-    try:
-        with Image.open(io.BytesIO(data)) as im:
-            im.load()
-    except Exception as e:  # noqa: BLE001 - PIL raises many types for corrupt files
-        raise ValueError(f"image {image!r} cannot be decoded ({type(e).__name__}: {e})") from None
+    load_image(data, f"image {image!r}")  # ImageDecodeError (a ValueError) naming the image
     rid = raw.get("id")
     if rid is not None and (isinstance(rid, bool) or not isinstance(rid, (str, int)) or not str(rid).strip()):
         raise ValueError(f"id={rid!r} must be a non-empty string")
@@ -203,6 +197,4 @@ def import_annotations(path: str | Path, images_root: str | Path, *, skip_invali
 
 def write_rejected(rejected: list[Rejected], path: str | Path) -> None:
     """One JSON object per rejected row: ``{"line", "reason", "row"}``."""
-    with open(path, "w", encoding="utf-8") as f:
-        for r in rejected:
-            f.write(json.dumps(r.to_json(), default=str) + "\n")
+    write_jsonl(path, [r.to_json() for r in rejected], default=str)

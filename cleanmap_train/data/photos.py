@@ -30,11 +30,11 @@ from pathlib import Path
 import cv2
 import datasets
 import numpy as np
-from PIL import Image, UnidentifiedImageError
 
 from .conditions import DEFAULT_MIX, check_conditions, check_mix, condition_cycle, sample_plan
 from .describe import describe_conditions
 from .frame import Frame, to_float, to_uint8
+from .images import load_image
 from .scenes import AMBIENT
 from .schema import empty_row
 from .synth import apply_plan, check_seed, encode_png, image_rng, rows_to_dataset
@@ -101,11 +101,7 @@ def pair_images_and_masks(images_dir: str | Path, masks_dir: str | Path,
 
 
 def _read(path: Path, mode: str) -> np.ndarray:
-    try:
-        with Image.open(path) as im:
-            return np.array(im.convert(mode))
-    except (UnidentifiedImageError, OSError) as e:
-        raise PhotoError(f"{path}: cannot read the image ({e})") from None
+    return np.array(load_image(path, mode=mode))
 
 
 def _odd(n: float) -> int:

@@ -153,21 +153,14 @@ def validate_dataset(ds: datasets.Dataset, *, decode_images: bool = True, max_pr
 
 
 def _image_problems(item) -> Iterable[str]:
-    import io
-
-    from PIL import Image
+    from .images import ImageDecodeError, load_image
 
     if item is None or (item.get("bytes") is None and item.get("path") is None):
         return ["image is missing"]
     try:
-        if item.get("bytes") is not None:
-            with Image.open(io.BytesIO(item["bytes"])) as im:
-                im.load()
-        else:
-            with Image.open(item["path"]) as im:
-                im.load()
-    except Exception as e:  # noqa: BLE001 - PIL raises many types for corrupt data
-        return [f"image does not decode ({type(e).__name__}: {e})"]
+        load_image(item, "image")
+    except ImageDecodeError as e:
+        return [str(e)]
     return []
 
 

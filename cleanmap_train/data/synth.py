@@ -25,6 +25,7 @@ from .conditions import (
     CONDITIONS,
     DEFAULT_MIX,
     Plan,
+    Step,
     check_conditions,
     check_mix,
     condition_cycle,
@@ -65,19 +66,33 @@ def check_image_size(image_size: int) -> int:
     return int(image_size)
 
 
+def apply_steps(frame: Frame, steps: Sequence[Step], rngs: Sequence[np.random.Generator]
+                ) -> tuple[Frame, dict[str, int]]:
+    """Apply ``steps`` to ``frame`` in order, step k drawing from ``rngs[k]``.
+
+    Returns the degraded frame and the factor labels of the steps (see the module docstring;
+    every other factor 0, ``visibility`` not measured: :func:`apply_plan` adds it).
+    """
+    if len(rngs) != len(steps):
+        raise ValueError(f"apply_steps: {len(steps)} steps need as many generators, got {len(rngs)}")
+    out = frame
+    labels = {k: 0 for k in FACTOR_KEYS}
+    for step, rng in zip(steps, rngs, strict=True):
+        op = OPERATORS[step.op]
+        out = op.fn(out, step.severity, rng, **dict(step.options))
+        value = round_fraction(out.info[op.measured_info]) if op.measured_info else int(step.severity)
+        labels[op.factor] = max(labels[op.factor], value)
+    return out, labels
+
+
 def apply_plan(frame: Frame, plan: Plan, seed: int, index: int) -> tuple[Frame, dict[str, int]]:
     """Apply ``plan``'s steps to ``frame`` (step k uses generator stream 2 + k) and label it.
 
     Returns the degraded frame and all 11 labels (see the module docstring); visibility is
     measured at ``frame.lane_mask``, the paint before degradation.
     """
-    out = frame
-    labels = {k: 0 for k in FACTOR_KEYS}
-    for k, step in enumerate(plan.steps):
-        op = OPERATORS[step.op]
-        out = op.fn(out, step.severity, image_rng(seed, index, _OPS + k), **dict(step.options))
-        value = round_fraction(out.info[op.measured_info]) if op.measured_info else int(step.severity)
-        labels[op.factor] = max(labels[op.factor], value)
+    rngs = [image_rng(seed, index, _OPS + k) for k in range(len(plan.steps))]
+    out, labels = apply_steps(frame, plan.steps, rngs)
     labels[VISIBILITY_KEY] = measure_visibility(out.image, frame.lane_mask).score
     return out, labels
 
@@ -222,5 +237,5 @@ def sample_at_quality(quality: float, n: int, seed: int, image_size: int,
     return rows_to_dataset([_quality_task((q, seed, i, size, conds)) for i in range(int(n))])
 
 
-__all__ = ["CONDITIONS", "SOURCE", "SynthConfig", "apply_plan", "generate_dataset", "generate_from_config",
+__all__ = ["CONDITIONS", "SOURCE", "SynthConfig", "apply_plan", "apply_steps", "generate_dataset", "generate_from_config",
            "generate_rows", "make_row", "render_plan", "rows_to_dataset", "sample_at_quality"]

@@ -5,9 +5,11 @@ Public API:
 * :func:`run_demo` (out, :class:`DemoConfig`, force, stages) -> per-stage status; the stages are
   listed in :mod:`.pipeline` and each skips when its outputs and settings are current;
 * :class:`DemoConfig`, :func:`load_demo_config` - stage sizes (strict, dotted overrides);
-* :class:`ModelConfidence` - a fusion ``ConfidenceSource`` that renders each traversal's images
-  at their quality and scores them with a trained scorer; :class:`ReplayConfidence`;
 * :func:`build_stages`, :class:`Stage`, :func:`run_stages` - the stage machinery.
+
+The demo orchestrates only: what it computes that users need lives in the library (the
+model-backed fusion confidence source in :mod:`cleanmap_train.fusion.model_confidence`, the
+oracle-DPCS agreement in :mod:`cleanmap_train.evaluation.oracle`).
 """
 
 from __future__ import annotations
@@ -15,7 +17,6 @@ from __future__ import annotations
 import importlib
 
 _EXPORTS = {
-    "ModelConfidence": "confidence_source", "ReplayConfidence": "confidence_source",
     "DemoConfig": "config", "load_demo_config": "config",
     "DEFAULT_COMMAND": "pipeline", "build_stages": "pipeline", "run_demo": "pipeline",
     "Stage": "runner", "StageContext": "runner", "run_stages": "runner",

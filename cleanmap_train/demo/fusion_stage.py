@@ -2,7 +2,8 @@
 (docs/method.md, "Fusion policies", "AME").
 
 :func:`cleanmap_train.fusion.reproduce` runs on the Lanelet2 fixture map three times over the
-same simulated traversals (same seed, same lane geometry; see :mod:`.confidence_source`):
+same simulated traversals (same seed, same lane geometry; see
+:mod:`cleanmap_train.fusion.model_confidence`):
 
 * ``fusion/model/``: each image rendered at its quality level and scored by the trained model;
 * ``fusion/oracle_labels/``: the same rendered images' label-derived DPCS (a perfect scorer of
@@ -18,10 +19,9 @@ from __future__ import annotations
 
 import json
 
-import numpy as np
-
+from ..fusion.model_confidence import ModelConfidence, scorer_agreement
+from ..jsonl import write_jsonl
 from ..paper_reference import FUSION_AME_MEAN
-from .confidence_source import ModelConfidence
 from .config import resolve_path
 from .runner import StageContext
 from .stages import open_scorer, recipe_image_size
@@ -32,28 +32,6 @@ SOURCE_WORDS = {
     "oracle_labels": "DPCS of the same rendered images' generator labels",
     "simulated": "simulator default: clip(10 x image quality + N(0, 0.5))",
 }
-
-
-def _srcc(a, b) -> float | None:
-    from ..evaluation.metrics import srcc_or_none
-
-    return srcc_or_none(np.asarray(a, np.float64), np.asarray(b, np.float64))
-
-
-def scorer_agreement(records) -> dict:
-    """How the model's confidences on the fusion images relate to the oracle and to quality."""
-    model = np.concatenate([r.model_dpcs for r in records])
-    oracle = np.concatenate([r.oracle_dpcs for r in records])
-    quality = np.concatenate([r.image_qualities for r in records])
-    map_model = [float(np.mean(np.clip(r.model_dpcs, 0, 10))) for r in records]
-    map_quality = [r.quality for r in records]
-    return {"n_images": int(model.size), "n_maps": len(records),
-            "clipped": int(sum(r.clipped for r in records)),
-            "image_srcc_model_vs_oracle": _srcc(model, oracle),
-            "image_srcc_model_vs_quality": _srcc(model, quality),
-            "image_srcc_oracle_vs_quality": _srcc(oracle, quality),
-            "map_srcc_model_vs_quality": _srcc(map_model, map_quality),
-            "mean_model_dpcs": float(model.mean()), "mean_oracle_dpcs": float(oracle.mean())}
 
 
 def compare_markdown(tables: dict[str, dict], agreement: dict) -> str:
@@ -118,9 +96,7 @@ def stage_fusion(ctx: StageContext) -> dict:
     ctx.say(f"rendering and scoring up to {n_img} images ({s.n_link_areas} link areas x {s.maps_per_area} "
             f"traversals x {s.images_per_map} images), then ICP + DBSCAN for every policy")
     tables = {"model": reproduce(map_path, ctx.path("fusion", "model"), confidence_source=source, **kwargs)}
-    with ctx.path("fusion", "traversals.jsonl").open("w") as fh:
-        for r in source.records:
-            fh.write(json.dumps(r.to_json()) + "\n")
+    write_jsonl(ctx.path("fusion", "traversals.jsonl"), [r.to_json() for r in source.records])
     tables["oracle_labels"] = reproduce(map_path, ctx.path("fusion", "oracle_labels"),
                                         confidence_source=source.oracle_source(), **kwargs)
     if s.reference:

@@ -6,7 +6,7 @@ Only the held-out side of the fixed split (``split.json``, :mod:`cleanmap_train.
 is used, so a recipe that trains on the training side never saw these photos. Each photo is
 resized to ``max_side`` and scored as it is ("clear": daytime, no weather); degraded copies are
 made from the same pixels with the data package's operators
-(:data:`cleanmap_train.data.degrade.OPERATORS`: night, rain, fog, glare = illumination
+(:func:`cleanmap_train.data.synth.apply_steps` over :data:`cleanmap_train.data.degrade.OPERATORS`: night, rain, fog, glare = illumination
 ``over_exposure``, snow) at the severities of :class:`~.config.RealPhotoSettings`. The report
 counts how often a clear photo's visibility ranks above a degraded photo's
 (:mod:`.real_ordering`), per severity and degradation, for the row's S_L and for E[S] of the
@@ -24,16 +24,20 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-from PIL import Image, UnidentifiedImageError
+from PIL import Image
 
-from ..data.degrade import OPERATORS, apply_operator
+from ..data.conditions import Step
+from ..data.degrade import OPERATORS
 from ..data.frame import Frame
+from ..data.images import load_image
 from ..data.photos import RESIZED_PAINT_COVERAGE, photo_paint
 from ..data.real_split import RealPhoto, heldout_photos
+from ..data.synth import apply_steps
+from ..jsonl import read_jsonl
 from .config import RealPhotoSettings, resolve_path
 from .real_ordering import MEASURES, Copy, ordering_report, row_measures
 from .runner import StageContext
-from .stages import open_scorer, read_jsonl
+from .stages import open_scorer
 
 REAL_SCORES, DEGRADED_SCORES = "scores/real.jsonl", "scores/real_degraded.jsonl"
 REPORT_DIR = "real_photos"
@@ -42,19 +46,6 @@ ORDER_TARGET = 0.9
 #: The moderate severities (what a fleet mostly sees), also pooled on their own.
 MODERATE = (3, 6)
 MEASURE_NAMES = {"s_l": "S_L (the row's visibility)", "expected_visibility": "E[S] of the visibility prompt"}
-
-
-def load_rgb(path: Path, max_side: int | None = None) -> np.ndarray:
-    """A photo as (H, W, 3) uint8, its longest side shrunk to ``max_side``; errors name the file."""
-    try:
-        with Image.open(path) as im:
-            im = im.convert("RGB")
-            if max_side is not None and max(im.size) > max_side:
-                scale = max_side / max(im.size)
-                im = im.resize((max(1, round(im.width * scale)), max(1, round(im.height * scale))), Image.BILINEAR)
-            return np.asarray(im).copy()
-    except (UnidentifiedImageError, OSError) as e:
-        raise ValueError(f"{path}: cannot read the photo: {e}") from None
 
 
 def check_degradations(degradations: Mapping[str, Mapping[str, str]]) -> dict[str, tuple[str, dict]]:
@@ -87,7 +78,7 @@ def select_photos(photos: Sequence[RealPhoto], max_photos: int | None) -> list[R
 def photo_frame(photo: RealPhoto, max_side: int) -> Frame:
     """The photo shrunk to ``max_side`` as a Frame; its paint mask (found at full resolution)
     comes along when it has a mask, so the operators place the horizon from it."""
-    image = load_rgb(photo.image)
+    image = np.asarray(load_image(photo.image))
     paint = photo_paint(photo.pair, image) if photo.pair is not None else None
     h, w = image.shape[:2]
     if max(h, w) > max_side:
@@ -130,7 +121,8 @@ def make_images(settings: RealPhotoSettings, photos: Sequence[RealPhoto], out_di
     for i, j, c, sev in plan:
         name, (op, options) = names[j], specs[names[j]]
         photo = photos[i]
-        image = apply_operator(frames[i], op, sev, np.random.default_rng([settings.seed, i, j, c]), **options).image
+        degraded, _ = apply_steps(frames[i], (Step(op, sev, options),), [np.random.default_rng([settings.seed, i, j, c])])
+        image = degraded.image
         target = out_dir / "degraded" / name / f"s{sev}" / _file_name(photo.id)
         target.parent.mkdir(parents=True, exist_ok=True)
         Image.fromarray(image).save(target, compress_level=1)
@@ -280,7 +272,7 @@ def plot_photos(photos: Sequence[RealPhoto], images: Mapping[str, Path], rows: M
             ax.axis("off")
             continue
         p = photos[k]
-        ax.imshow(load_rgb(images[p.id], 256))
+        ax.imshow(load_image(images[p.id], max_side=256))
         ax.set_title(f"{_caption(rows[p.id])}\n{p.folder}/{Path(p.id).stem[:18]}", fontsize=6.5)
     fig.suptitle("Held-out real photos, scored as they are by the demo's model", fontsize=9)
     fig.tight_layout(rect=(0, 0, 1, 1 - 0.3 / fig.get_figheight()))
@@ -308,7 +300,7 @@ def plot_examples(photos: Sequence[RealPhoto], images: Mapping[str, Path], copie
             c = next(c for c in copies if c.photo == p.id and c.degradation == n)
             cells.append((f"{n} {c.severity}", copy_paths[c.id], rows[c.id]))
         for ax, (label, src, row) in zip(axes[r], cells, strict=True):
-            ax.imshow(load_rgb(src, 320))
+            ax.imshow(load_image(src, max_side=320))
             ax.set_xticks([])
             ax.set_yticks([])
             ax.set_title(f"{label}: {_caption(row)}", fontsize=6.5)

@@ -20,7 +20,9 @@ import datasets
 import numpy as np
 
 from ..config import ConfigError, to_dict
+from ..evaluation.oracle import oracle_dpcs_agreement
 from ..factors import FACTOR_KEYS, FACTOR_SETS, VISIBILITY_KEY
+from ..jsonl import read_jsonl
 from .config import DemoConfig, resolve_path
 from .runner import StageContext
 from .table1 import table1_document, table1_rows
@@ -85,18 +87,6 @@ def open_scorer(ctx: StageContext, **overrides):
     d = ctx.path(MODEL_DIR)
     config = ScoringConfig.for_directory(d, batch_size=ctx.config.score.batch_size, **overrides)
     return Scorer.from_pretrained(d, config=config)
-
-
-def read_jsonl(path: Path) -> list[dict]:
-    """Rows of a JSONL file; a malformed line raises ``ValueError`` naming the file and line."""
-    rows = []
-    for n, line in enumerate(Path(path).read_text().splitlines(), 1):
-        if line.strip():
-            try:
-                rows.append(json.loads(line))
-            except json.JSONDecodeError as e:
-                raise ValueError(f"{path} line {n}: not JSON: {e}") from None
-    return rows
 
 
 # ----------------------------------------------------------------------------- stages
@@ -270,27 +260,6 @@ def stage_score_heldout(ctx: StageContext) -> dict:
             "mean_dpcs": float(np.mean([r["dpcs"] for r in rows])) if rows else None,
             "mean_visibility": float(np.mean([r["visibility"] for r in rows])) if rows else None,
             "c_l_range": [float(min(r["c_l"] for r in rows)), float(max(r["c_l"] for r in rows))] if rows else None}
-    return out
-
-
-def oracle_dpcs_agreement(heldout, pred_rows: list[dict], factor_set, variant: str) -> dict:
-    """Model DPCS against the label-derived (oracle) DPCS of the same factors: SRCC, PLCC, MAE."""
-    from ..data.labels import label_confidences
-    from ..evaluation import metrics as M
-
-    oracle = label_confidences(heldout, factor_set=factor_set, variant=variant)["dpcs"]
-    by_id = {str(i): k for k, i in enumerate(heldout.select_columns(["id"])["id"])}
-    pairs = [(r["dpcs"], oracle[by_id[str(r["id"])]]) for r in pred_rows
-             if not r.get("error") and str(r["id"]) in by_id and not np.isnan(oracle[by_id[str(r["id"])]])]
-    pred = np.array([p for p, _ in pairs], np.float64)
-    ref = np.array([o for _, o in pairs], np.float64)
-    out = {"n": len(pairs), "mean_model_dpcs": float(pred.mean()), "mean_oracle_dpcs": float(ref.mean())}
-    for name, fn in (("srcc", M.srcc), ("plcc", M.plcc), ("mae", M.mae)):
-        try:
-            out[name] = float(fn(pred, ref))
-        except M.UndefinedMetric as e:
-            out[name] = None
-            out[f"{name}_undefined"] = str(e)
     return out
 
 

@@ -10,7 +10,6 @@ is 1 for "clear" and 0 for "unclear". Tasks the recipe does not list, and null l
 
 from __future__ import annotations
 
-import io
 from typing import TYPE_CHECKING
 
 import datasets
@@ -18,6 +17,7 @@ import numpy as np
 import torch
 from PIL import Image
 
+from ..data.images import load_image
 from ..data.instructions import LANE_CLARITY_TASK, instruction_samples
 from ..factors import FACTORS, LANE_CLARITY_POSITIVE
 from .losses import NO_LABEL
@@ -26,22 +26,9 @@ if TYPE_CHECKING:  # teacher.py imports read_image from here
     from .teacher import TeacherTargets
 
 
-def read_image(value, where: str) -> Image.Image:
-    """An undecoded ``datasets.Image`` value (bytes or path) or a PIL image -> RGB; errors name ``where``."""
-    try:
-        if isinstance(value, dict) and value.get("bytes") is not None:
-            with Image.open(io.BytesIO(value["bytes"])) as im:
-                im.load()  # decode now: a truncated file fails here, not inside the model call
-                return im.convert("RGB")
-        if isinstance(value, dict) and value.get("path"):
-            with Image.open(value["path"]) as im:
-                im.load()
-                return im.convert("RGB")
-        if isinstance(value, Image.Image):
-            return value.convert("RGB")
-        raise TypeError(f"no image data (got {type(value).__name__})")
-    except Exception as e:  # corrupt bytes, missing file, wrong type
-        raise ValueError(f"{where}: cannot read image: {e}") from None
+#: The package's one image decoder (:func:`cleanmap_train.data.images.load_image`), under the
+#: name :mod:`.teacher` imports: ``read_image(value, where)``; errors name ``where``.
+read_image = load_image
 
 
 def label_arrays(dataset: datasets.Dataset, factor_keys: tuple[str, ...], tasks: tuple[str, ...],
@@ -104,7 +91,7 @@ class DistillDataset(torch.utils.data.Dataset):
         return len(self.ids)
 
     def image(self, k: int) -> Image.Image:
-        return read_image(self.images[k]["image"], f"{self.source} row {k} (id {self.ids[k]!r})")
+        return load_image(self.images[k]["image"], f"{self.source} row {k} (id {self.ids[k]!r})")
 
     def __getitem__(self, k: int) -> dict[str, torch.Tensor]:
         return {

@@ -27,6 +27,7 @@ import torch
 from PIL import Image
 from torch import nn
 
+from ..data.images import load_image
 from ..scoring.settings import ScoringConfig
 from .onnx_scorer import ONNX_MODEL_TYPE, OnnxStudentScorer
 from .scorer import StudentScorer
@@ -60,7 +61,7 @@ def real_photos(root: Path = REAL_IMAGES, per_source: int = PHOTOS_PER_SOURCE) -
         picked += sorted(p for p in source.rglob("*") if p.suffix.lower() in (".jpg", ".jpeg"))[:per_source]
     if not picked:
         raise FileNotFoundError(f"{root}: no .jpg photos for the ONNX parity check")
-    return [(str(p.relative_to(root)), Image.open(p).convert("RGB")) for p in picked]
+    return [(str(p.relative_to(root)), load_image(p)) for p in picked]
 
 
 def _parity(reference, candidate, images) -> dict:

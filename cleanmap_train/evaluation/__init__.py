@@ -8,6 +8,7 @@ factor registry and the confidence math, never model code.
 * :mod:`.metrics`: the paper's ``mean_ratio_accuracy`` and per-image MAE/RMSE/SRCC/PLCC/KRCC,
   ``within_1``, quadratic kappa, bootstrap intervals
 * :func:`benchmark_report`: dataset label columns as the human side (the benchmark harness)
+* :func:`oracle_dpcs_agreement`: model DPCS against the DPCS of the same images' labels
 """
 
 from .alignment import MEAN_RATIO_NOTE, SCORES, alignment_report, human_confidences
@@ -15,11 +16,12 @@ from .benchmark import SYNTHETIC_NOTE, benchmark_report, describe_labels, human_
 from .histograms import BIN_EDGES, BIN_LABELS, histogram
 from .io import EvaluationInputError, read_human, read_predictions, read_table
 from .metrics import UndefinedMetric
+from .oracle import oracle_dpcs_agreement
 from .report import render_markdown, summary_table, write_report
 
 __all__ = [
     "BIN_EDGES", "BIN_LABELS", "MEAN_RATIO_NOTE", "SCORES", "SYNTHETIC_NOTE", "EvaluationInputError",
     "UndefinedMetric", "alignment_report", "benchmark_report", "describe_labels", "histogram",
-    "human_confidences", "human_rows_from_labels", "read_human", "read_predictions", "read_table",
+    "human_confidences", "human_rows_from_labels", "oracle_dpcs_agreement", "read_human", "read_predictions", "read_table",
     "render_markdown", "summary_table", "write_report",
 ]

@@ -21,8 +21,8 @@ from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
-from ..config import jsonl_objects
 from ..factors import FACTOR_KEYS, LANE_WEIGHT, SCORE_MAX, SCORE_MIN, check_factor_key, default_weights
+from ..jsonl import jsonl_objects
 
 #: File suffixes understood by :func:`read_table`.
 JSONL_SUFFIXES = (".jsonl", ".ndjson")

@@ -9,7 +9,8 @@ official ``lanelet2`` package) and as RFC 7946 GeoJSON (:mod:`.io_geojson`); :mo
 metric frame to latitude/longitude. :mod:`.reproduce` runs the paper's experiment on any real
 Lanelet2 map (link areas from :mod:`.tiling`) with simulated local maps (:mod:`.simulator`), over
 seeds, with bootstrap intervals (:mod:`.statistics`). Nothing here imports a model: confidences
-come in as numbers, or from a :class:`~.simulator.ConfidenceSource`.
+come in as numbers, or from a :class:`~.simulator.ConfidenceSource`, such as
+:class:`~.model_confidence.ModelConfidence`, which scores rendered images with a scorer it is given.
 """
 
 from .ame import average_mapping_error, lateral_errors, mapping_metrics
@@ -21,6 +22,7 @@ from .io_geojson import read_lane_map, read_local_maps, write_lane_map, write_lo
 from .io_lanelet2 import LANE_MARKING_TYPES, ROAD_EDGE_TYPES, Lanelet2Map, read_lanelet2
 from .lanelet2_update import write_lanelet2
 from .maps import LaneLine, LinkArea, LocalMap, MapChange, MapError
+from .model_confidence import ModelConfidence, ReplayConfidence, TraversalRecord, scorer_agreement
 from .pipeline import FusionConfig, LinkAreaResult, fuse_link_area
 from .reproduce import ReproduceConfig, reproduce
 from .selection import (
@@ -40,11 +42,12 @@ from .tiling import LinkAreaRule, Tile, find_link_areas, pick_link_areas, tile_l
 __all__ = [
     "ChangeConfig", "ConfidenceSource", "DBSCANFusionConfig", "FusionConfig", "FusionOutput", "GeoFrame",
     "ICPConfig", "ICPResult", "LANE_MARKING_TYPES", "LaneLine", "Lanelet2Map", "LinkArea", "LinkAreaResult",
-    "LinkAreaRule", "LocalMap", "MapChange", "MapError", "POLICIES", "ROAD_EDGE_TYPES", "ReproduceConfig",
-    "SelectionPolicy", "SimulatedConfidence", "SimulatorConfig", "Tile", "Traversal", "UpdateConfig", "UpdateResult",
+    "LinkAreaRule", "LocalMap", "MapChange", "MapError", "ModelConfidence", "POLICIES", "ROAD_EDGE_TYPES", "ReplayConfidence",
+    "ReproduceConfig", "SelectionPolicy", "SimulatedConfidence", "SimulatorConfig", "Tile", "Traversal",
+    "TraversalRecord", "UpdateConfig", "UpdateResult",
     "average_mapping_error", "change_scores", "filter_images", "find_link_areas", "fuse_link_area", "fuse_points",
     "icp", "lane_target", "lateral_errors", "mapping_metrics", "modify_prior", "parse_policy", "pick_link_areas",
-    "read_lane_map", "read_lanelet2", "read_local_maps", "reproduce", "select_above", "select_all",
+    "read_lane_map", "read_lanelet2", "read_local_maps", "reproduce", "scorer_agreement", "select_above", "select_all",
     "select_in_band", "select_top_k", "select_top_k_in_band", "simulate_local_maps", "tile_lanes", "update_map",
     "write_lane_map", "write_lanelet2", "write_local_maps",
 ]

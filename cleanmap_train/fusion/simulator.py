@@ -13,8 +13,11 @@ vehicle, all growing as quality falls. The whole local map then carries one rigi
 vehicle's path are not detected.
 
 :class:`ConfidenceSource` is the seam to the scoring model: the default
-:class:`SimulatedConfidence` draws each image's confidence around ``10 * image quality``; the demo
-passes a source that renders images at the traversal's quality and scores them with the model.
+:class:`SimulatedConfidence` draws each image's confidence around ``10 * image quality``;
+:class:`~.model_confidence.ModelConfidence` renders images at the traversal's quality and scores
+them with a model. :func:`simulate_local_maps` gives the geometry (traversals, lane points, pose
+errors) and the confidence source two independent random streams, so whichever source is used,
+and however many numbers it draws, the simulated geometry is the same.
 """
 
 from __future__ import annotations
@@ -218,12 +221,18 @@ def _checked_confidences(source: ConfidenceSource, traversal: Traversal, rng: np
 def simulate_local_maps(ground_truth: list[LaneLine], link_area: str, n_maps: int, rng: np.random.Generator, *,
                         images_per_map: int = 10, config: SimulatorConfig = SimulatorConfig(),
                         confidence_source: ConfidenceSource | None = None) -> list[SimulatedMap]:
-    """``n_maps`` simulated local maps of one link area (see the module docstring)."""
+    """``n_maps`` simulated local maps of one link area (see the module docstring).
+
+    ``rng`` is split with ``rng.spawn(2)`` into a geometry stream (traversals, lane points, pose
+    errors) and a stream of the confidence source's own, so the geometry does not depend on the
+    source. ``rng`` must come from ``numpy.random.default_rng`` (a generator with a seed sequence).
+    """
     if n_maps < 1 or images_per_map < 1:
         raise ValueError(f"need n_maps >= 1 and images_per_map >= 1, got {n_maps}, {images_per_map}")
     source = confidence_source or SimulatedConfidence()
+    geometry_rng, confidence_rng = rng.spawn(2)
     out = []
-    for tr in draw_traversals(link_area, n_maps, images_per_map, rng, config):
-        conf = _checked_confidences(source, tr, rng)
-        out.append(simulate_local_map(ground_truth, tr, conf, rng, config))
+    for tr in draw_traversals(link_area, n_maps, images_per_map, geometry_rng, config):
+        conf = _checked_confidences(source, tr, confidence_rng)
+        out.append(simulate_local_map(ground_truth, tr, conf, geometry_rng, config))
     return out

@@ -15,11 +15,12 @@ naming the file or dataset row, which the runner turns into an error row.
 
 from __future__ import annotations
 
-import io
 from dataclasses import dataclass
 from pathlib import Path
 
 from PIL import Image
+
+from ..data.images import ImageDecodeError, load_image
 
 IMAGE_EXTENSIONS = frozenset({".jpg", ".jpeg", ".png", ".bmp", ".webp", ".tif", ".tiff"})
 #: Files that mark a ``save_to_disk`` dataset folder.
@@ -30,7 +31,7 @@ class InputError(ValueError):
     """The input PATH itself is wrong (missing, empty, a malformed list or dataset)."""
 
 
-class UnreadableImage(Exception):
+class UnreadableImage(ImageDecodeError):
     """One image cannot be decoded; the message names the file or dataset row."""
 
 
@@ -45,11 +46,9 @@ class InputItem:
 
 def _decode(source, where: str) -> Image.Image:
     try:
-        with Image.open(source) as img:
-            img.load()  # decode now: a truncated file fails here, not inside the model call
-            return img.convert("RGB")
-    except (OSError, ValueError, SyntaxError, Image.DecompressionBombError) as e:
-        raise UnreadableImage(f"{where}: cannot read image: {e}") from None
+        return load_image(source, where)
+    except ImageDecodeError as e:
+        raise UnreadableImage(str(e)) from None
 
 
 class ImageInputs:
@@ -85,7 +84,7 @@ class ImageInputs:
         if isinstance(value, Image.Image):
             return value.convert("RGB")
         if isinstance(value, dict) and value.get("bytes") is not None:
-            return _decode(io.BytesIO(value["bytes"]), where)
+            return _decode(value["bytes"], where)
         if isinstance(value, dict) and value.get("path"):
             return _decode(value["path"], f"{where} path {value['path']}")
         raise UnreadableImage(f"{where}: no image data in column 'image' (got {type(value).__name__})")

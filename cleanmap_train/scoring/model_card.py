@@ -23,6 +23,7 @@ from pathlib import Path
 import yaml
 
 from ..factors import FACTORS, resolve_factor_set
+from ..jsonl import read_jsonl
 
 CARD_NAME = "README.md"
 METRICS_NAME = "metrics.jsonl"
@@ -56,13 +57,7 @@ def find_run_dir(model_dir: Path) -> Path | None:
 def last_eval_metrics(metrics_path: Path) -> dict:
     """The last line of ``metrics.jsonl`` that holds held-out figures (``eval_*`` keys)."""
     last = {}
-    for n, line in enumerate(metrics_path.read_text().splitlines(), 1):
-        if not line.strip():
-            continue
-        try:
-            row = json.loads(line)
-        except json.JSONDecodeError as e:
-            raise ValueError(f"{metrics_path}:{n}: not JSON: {e}") from None
+    for row in read_jsonl(metrics_path):
         if any(k.startswith("eval_") for k in row):
             last = row
     return last

@@ -15,8 +15,8 @@ from pathlib import Path
 import datasets
 import numpy as np
 import torch
-from PIL import Image
 
+from ..data.images import load_image
 from ..data.instructions import LANE_CLARITY_TASK, instruction_samples
 from ..factors import LANE_CLARITY_NEGATIVE, LANE_CLARITY_POSITIVE, SCORE_MAX, VISIBILITY_KEY
 from ..model.template import PromptTokenizer
@@ -94,7 +94,10 @@ class TaskExampleDataset(torch.utils.data.Dataset):
     def __init__(self, dataset: datasets.Dataset, examples: list[TaskExample], image_transform, source: str):
         if "image" not in dataset.column_names:
             raise ValueError(f"{source}: the dataset has no 'image' column")
-        self.images = dataset.select_columns(["image"])
+        images = dataset.select_columns(["image"])
+        if isinstance(images.features["image"], datasets.Image):  # decode here, so bad rows get named
+            images = images.cast_column("image", datasets.Image(decode=False))
+        self.images = images
         self.dataset = dataset
         self.examples = examples
         self.image_transform = image_transform
@@ -105,13 +108,8 @@ class TaskExampleDataset(torch.utils.data.Dataset):
 
     def __getitem__(self, k: int) -> dict:
         ex = self.examples[k]
-        try:
-            image = self.images[ex.row]["image"]
-            if not isinstance(image, Image.Image):
-                raise TypeError(f"expected an image, got {type(image).__name__}")
-            pixels = self.image_transform(image)
-        except Exception as e:  # corrupt bytes, missing file, wrong type: name the row
-            raise ValueError(f"{self.source} {_row_name(self.dataset, ex.row)}: cannot read image: {e}") from None
+        image = load_image(self.images[ex.row]["image"], f"{self.source} {_row_name(self.dataset, ex.row)}")
+        pixels = self.image_transform(image)
         return {"pixel_values": pixels, "prompt": ex.prompt, "answer": ex.answer, "task": ex.task}
 
 

@@ -12,7 +12,7 @@ import json
 import os
 from pathlib import Path
 
-from ..config import jsonl_objects
+from ..jsonl import append_jsonl, jsonl_objects, read_jsonl
 from .recipe import TrackingSection
 
 METRICS_NAME = "metrics.jsonl"
@@ -40,13 +40,12 @@ class MetricsLog:
 
     def write(self, record: dict) -> None:
         if self.enabled:
-            with self.path.open("a") as f:
-                f.write(json.dumps(record) + "\n")
+            append_jsonl(self.path, record)
 
 
 def read_metrics(path: str | Path) -> list[dict]:
-    """All records of a ``metrics.jsonl`` file."""
-    return [json.loads(line) for line in Path(path).read_text().splitlines() if line.strip()]
+    """All records of a ``metrics.jsonl`` file (``JsonlError`` naming the file and line if malformed)."""
+    return read_jsonl(path)
 
 
 def tracker_init_kwargs(cfg: TrackingSection, output_dir: Path) -> dict:

@@ -50,7 +50,7 @@ def test_good_rows_are_imported(root, tmp_path):
 
 BAD = [
     ({"image": "missing.png", "visibility": 5}, "image 'missing.png' not found"),
-    ({"image": "broken.png", "visibility": 5}, "image 'broken.png' cannot be decoded"),
+    ({"image": "broken.png", "visibility": 5}, "image 'broken.png': cannot read image: cannot identify image file"),
     ({"image": "b.png", "fog": 11}, "fog=11 is outside 0..10"),
     ({"image": "b.png", "fog": -1}, "fog=-1 is outside 0..10"),
     ({"image": "b.png", "rain": 7.5}, "rain=7.5 is not an integer"),

@@ -13,6 +13,7 @@ import pytest
 from data_helpers import REAL
 from PIL import Image
 
+from cleanmap_train.data.images import ImageDecodeError
 from cleanmap_train.data.photos import (
     MIN_PAINT_PIXELS,
     PhotoError,
@@ -161,7 +162,7 @@ def test_bad_road_masks_name_the_file(tmp_path):
         load_photo(PhotoPair(pair.image, empty, "road"))
     broken = tmp_path / "broken.jpg"
     broken.write_bytes(b"not a jpeg")
-    with pytest.raises(PhotoError, match="broken.jpg: cannot read the image"):
+    with pytest.raises(ImageDecodeError, match="broken.jpg: cannot read image: cannot identify image file"):
         load_photo(PhotoPair(broken, pair.mask, "road"))
     plain = tmp_path / "plain.png"
     Image.fromarray(np.full((160, 256, 3), 90, np.uint8)).save(plain)  # a grey road without paint

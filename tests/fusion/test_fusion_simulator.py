@@ -11,7 +11,7 @@ from cleanmap_train.fusion import (
 )
 from cleanmap_train.fusion.geometry import SegmentIndex
 from cleanmap_train.fusion.icp import apply_transform
-from cleanmap_train.fusion.simulator import simulate_local_map
+from cleanmap_train.fusion.simulator import draw_traversals, simulate_local_map
 
 
 def test_errors_grow_as_quality_falls():
@@ -84,3 +84,29 @@ def test_confidence_source_protocol_and_checks():
         Traversal("A", "m", 1.5, 1, (1.0,))
     with pytest.raises(ValueError, match="quality_beta"):
         SimulatorConfig(quality_beta=(0.0, 1.0))
+
+
+class _GreedySource(SimulatedConfidence):
+    """Draws far more numbers from its stream than the default source."""
+
+    def image_confidences(self, traversal, rng):
+        rng.normal(size=1000)
+        return super().image_confidences(traversal, rng)
+
+
+def test_geometry_has_its_own_stream():
+    """Geometry and confidence source draw from rng.spawn(2): the source cannot move the geometry."""
+    gt = straight_lanes()
+    runs = [simulate_local_maps(gt, "A", 4, np.random.default_rng(3), images_per_map=5, confidence_source=src)
+            for src in (None, _FixedSource(6.5), _GreedySource())]
+    for other in runs[1:]:
+        for a, b in zip(runs[0], other, strict=True):
+            assert a.traversal == b.traversal
+            assert np.array_equal(a.local_map.points, b.local_map.points)
+            assert np.array_equal(a.local_map.image_index, b.local_map.image_index)
+            assert np.array_equal(a.pose_error, b.pose_error)
+    assert [m.local_map.confidence for m in runs[1]] == [6.5] * 4
+    # the geometry stream is the first child of the generator's seed sequence
+    geometry = np.random.default_rng(3).spawn(2)[0]
+    first = draw_traversals("A", 4, 5, geometry)[0]
+    assert runs[0][0].traversal == first

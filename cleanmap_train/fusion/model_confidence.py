@@ -1,36 +1,30 @@
-"""Confidence sources for the fusion reproduction backed by the trained scorer
-(docs/method.md, "Map-level confidence").
+"""Confidence sources for the fusion reproduction backed by a trained scorer (docs/method.md,
+"Map-level confidence").
 
-The fusion simulator asks a :class:`~cleanmap_train.fusion.ConfidenceSource` for the per-image
-confidences of each simulated traversal. :class:`ModelConfidence` renders each image of the
-traversal at its own quality level (``image_qualities[i]``, with
-:func:`cleanmap_train.data.synth.sample_at_quality`) and scores it with the model: the image's
-confidence is the model's DPCS, clipped to [0, 10] (the paper's ``|S_L - P|`` can exceed 10
-when P > 10 + S_L, and ``S_L - P`` can be negative; clipped values are counted). It also keeps,
-per traversal, the DPCS of the rendered images' own labels (the oracle), so the same traversals
-can be replayed with oracle confidences (:class:`ReplayConfidence`) for a paired comparison.
+The fusion simulator asks a :class:`~.simulator.ConfidenceSource` for the per-image confidences
+of each simulated traversal. :class:`ModelConfidence` renders each image of the traversal at its
+own quality level (``image_qualities[i]``, with :func:`cleanmap_train.data.synth.sample_at_quality`)
+and scores it with the model: the image's confidence is the model's DPCS, clipped to [0, 10]
+(the paper's ``|S_L - P|`` can exceed 10 when P > 10 + S_L, and ``S_L - P`` can be negative;
+clipped values are counted). It also keeps, per traversal, the DPCS of the rendered images' own
+labels (the oracle), so the same traversals can be replayed with oracle confidences
+(:class:`ReplayConfidence`) for a paired comparison; :func:`scorer_agreement` says how the
+model's confidences relate to the oracle and to image quality.
 
-Both sources draw ``n_images`` standard normals from the simulator's generator and discard
-them, exactly as many as the default ``SimulatedConfidence`` draws, so the simulated lane
-geometry of every traversal is the same whichever source is used: the AME tables differ only
-through the confidences.
+The simulator gives its confidence source a random stream of its own (see
+:func:`~.simulator.simulate_local_maps`), so the simulated lane geometry of every traversal is
+the same whichever source is used: the AME tables differ only through the confidences. The
+scorer is passed in (any object with ``score_images`` and ``config``); nothing here imports a model.
 """
 
 from __future__ import annotations
 
-import io
 from dataclasses import dataclass, field
 
-import datasets
 import numpy as np
 from PIL import Image
 
-from ..fusion.simulator import Traversal
-
-
-def _consume(rng: np.random.Generator, n: int) -> None:
-    """Draw as ``SimulatedConfidence`` does (``rng.normal(0, sigma, n)``) so the geometry matches."""
-    rng.normal(0.0, 1.0, n)
+from .simulator import Traversal
 
 
 def image_seed(traversal: Traversal, i: int) -> int:
@@ -74,16 +68,18 @@ class ModelConfidence:
     examples: list[tuple[str, float, Image.Image, float]] = field(default_factory=list)
 
     def image_confidences(self, traversal: Traversal, rng: np.random.Generator) -> np.ndarray:
+        import datasets
+
+        from ..data.images import load_image
         from ..data.labels import label_confidences
         from ..data.synth import sample_at_quality
 
-        _consume(rng, traversal.n_images)
         rows, images = [], []
         for i, q in enumerate(traversal.image_qualities):
             ds = sample_at_quality(q, 1, image_seed(traversal, i), self.image_size, conditions=self.conditions)
             row = ds.cast_column("image", datasets.Image(decode=False))[0]
             rows.append(row)
-            images.append(Image.open(io.BytesIO(row["image"]["bytes"])).convert("RGB"))
+            images.append(load_image(row["image"], f"{traversal.local_map_id} image {i}"))
         scored = self.scorer.score_images(images)
         dpcs = np.array([r["dpcs"] for r in scored], np.float64)
         conf = np.clip(dpcs, 0.0, 10.0)
@@ -111,9 +107,34 @@ class ReplayConfidence:
     name: str = "replayed"
 
     def image_confidences(self, traversal: Traversal, rng: np.random.Generator) -> np.ndarray:
-        _consume(rng, traversal.n_images)
         try:
             return np.asarray(self.values[traversal.local_map_id], np.float64)
         except KeyError:
             raise ValueError(f"ReplayConfidence ({self.name}): no recorded confidences for traversal "
                              f"{traversal.local_map_id}") from None
+
+
+def _srcc(a, b) -> float | None:
+    from ..evaluation.metrics import srcc_or_none
+
+    return srcc_or_none(np.asarray(a, np.float64), np.asarray(b, np.float64))
+
+
+def scorer_agreement(records: list[TraversalRecord]) -> dict:
+    """How a :class:`ModelConfidence`'s confidences relate to the oracle and to image quality:
+    Spearman per image (model vs oracle DPCS, each vs image quality) and per local map (the mean
+    of its clipped model DPCS vs traversal quality), the clipped count and the means."""
+    if not records:
+        raise ValueError("scorer_agreement: no traversals were scored")
+    model = np.concatenate([r.model_dpcs for r in records])
+    oracle = np.concatenate([r.oracle_dpcs for r in records])
+    quality = np.concatenate([r.image_qualities for r in records])
+    map_model = [float(np.mean(np.clip(r.model_dpcs, 0, 10))) for r in records]
+    map_quality = [r.quality for r in records]
+    return {"n_images": int(model.size), "n_maps": len(records),
+            "clipped": int(sum(r.clipped for r in records)),
+            "image_srcc_model_vs_oracle": _srcc(model, oracle),
+            "image_srcc_model_vs_quality": _srcc(model, quality),
+            "image_srcc_oracle_vs_quality": _srcc(oracle, quality),
+            "map_srcc_model_vs_quality": _srcc(map_model, map_quality),
+            "mean_model_dpcs": float(model.mean()), "mean_oracle_dpcs": float(oracle.mean())}
