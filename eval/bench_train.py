@@ -3,8 +3,8 @@
     python eval/bench_train.py                      # tiny_cpu recipe, 60 steps x 16, synthetic data
     python eval/bench_train.py --steps 100 --data DATASET_DIR
 
-Both loops run the tiny CPU recipe's model (``recipes/tiny_cpu.yaml``: random tiny_conv tower,
-trained, + tiny LLaMA with LoRA and trained embed/head) from the same seed over the same
+Both loops run the tiny CPU recipe's model (``recipes/tiny_cpu.yaml``: the ``tiny_cpu`` architecture,
+a random lcnet_050 tower + tiny LLaMA with LoRA and trained embed/head) from the same seed over the same
 DataLoader (same sampler, same collator, so image decoding and tokenisation are in both):
 
   (a) bare: ``loss = model(**batch).loss; loss.backward(); clip; AdamW.step(); scheduler.step()``

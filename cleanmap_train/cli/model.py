@@ -16,7 +16,8 @@ def register(sub) -> None:
     m = sub.add_parser("model", help="inspect model architectures")
     msub = m.add_subparsers(dest="model_command", required=True, metavar="SUBCOMMAND")
     info = msub.add_parser("info", help="parameter counts and estimated training memory (no weights needed)")
-    info.add_argument("--arch", required=True, help="architecture name (paper, tiny, tiny_conv) or file")
+    info.add_argument("--arch", required=True, help="architecture name (a file stem of cleanmap_train/model/configs/, e.g. paper or "
+                           "tiny_cpu; an unknown name lists them) or file")
     info.add_argument("--batch-size", type=int, default=1, help="sequences per GPU (paper: 1)")
     info.add_argument("--gradient-checkpointing", action="store_true", help="estimate with gradient checkpointing")
     info.add_argument("--sequence-length", type=int, help="tokens per sequence (default: image + longest prompt)")

@@ -30,9 +30,9 @@ import torch
 from safetensors.torch import load_file, save_file
 from torch import nn
 
-from ..config import ConfigError, apply_overrides, from_dict, read_json
+from ..config import from_dict, read_json
 from ..factors import NUM_ANSWERS, PROMPT_ORDER, VISIBILITY_KEY, resolve_factor_set
-from ..model.configs import VisionConfig
+from ..model.configs import VisionConfig, architecture_names, read_architecture
 from ..model.vision import ImageTransform, create_tower
 
 STUDENT_MODEL_TYPE = "cleanmap_student"
@@ -101,37 +101,18 @@ class StudentConfig:
 
 def available_students() -> list[str]:
     """Names of the student architecture files shipped in ``cleanmap_train/distill/configs``."""
-    return sorted(p.stem for p in CONFIG_DIR.iterdir() if p.suffix == ".json")
-
-
-def _override_items(overrides: dict[str, Any], prefix: str = "") -> list[str]:
-    """Nested and/or dotted mapping -> ``["a.b=<json>"]`` for :func:`apply_overrides`."""
-    items = []
-    for key, value in overrides.items():
-        if isinstance(value, dict) and value:
-            items += _override_items(value, f"{prefix}{key}.")
-        else:
-            items.append(f"{prefix}{key}={json.dumps(value)}")
-    return items
+    return architecture_names(CONFIG_DIR)
 
 
 def load_student_architecture(name_or_path: str | Path,
                               overrides: dict[str, Any] | list[str] | None = None) -> StudentConfig:
-    """A student architecture by name (``distill/configs``) or path, strictly, with overrides.
+    """A student architecture by name (``distill/configs``) or path, strictly, with overrides
+    (:func:`cleanmap_train.model.configs.read_architecture`).
 
     ``overrides``: nested or dotted mapping (``{"vision.image_size": 64}``) or ``["k=v"]``.
     """
-    p = Path(name_or_path)
-    path = p if p.is_file() else CONFIG_DIR / f"{name_or_path}.json"
-    if not path.is_file():
-        raise ConfigError(f"student architecture {str(name_or_path)!r}: neither a file nor a known name "
-                          f"(known: {', '.join(available_students())})")
-    data = read_json(path, ConfigError)
-    if not isinstance(data, dict):
-        raise ConfigError(f"{path}: expected a mapping at the top level, got {type(data).__name__}")
-    if overrides:
-        data = apply_overrides(data, overrides if isinstance(overrides, list) else _override_items(overrides))
-    return from_dict(StudentConfig, data, source=str(path))
+    return read_architecture(StudentConfig, name_or_path, overrides, config_dir=CONFIG_DIR,
+                             what="student architecture")
 
 
 @dataclass

@@ -1,11 +1,12 @@
 """Typed architecture configs of the scoring MLLM (CleanMAP's MiniGPT-v2-style scorer) and their registry.
 
 An architecture is data: a JSON (or YAML) file in ``cleanmap_train/model/configs/`` chosen by
-name (``paper``, ``tiny``, ``tiny_conv``), or any file path. It maps strictly onto
+name (the file stems: :func:`available_architectures`), or any file path. It maps strictly onto
 :class:`CleanMapConfig` through :func:`cleanmap_train.config.from_dict`; an unknown key or a wrong
 type is an error naming the dotted key and the file. The resolved config is stored inside every
 saved model directory (``config.json``, ``"model_type": "cleanmap_mllm"``), so a directory
-rebuilds its own architecture.
+rebuilds its own architecture. :func:`read_architecture` is the one loader of architecture files
+(the distillation student's, in ``distill/configs``, too).
 """
 
 from __future__ import annotations
@@ -13,7 +14,7 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Literal, TypeVar
 
 import yaml
 
@@ -22,6 +23,7 @@ from ..config import ConfigError, apply_overrides, from_dict, to_dict
 MODEL_TYPE = "cleanmap_mllm"
 CONFIG_DIR = Path(__file__).with_name("configs")
 DTypeName = Literal["float32", "bfloat16", "float16"]
+T = TypeVar("T")
 
 
 @dataclass
@@ -190,9 +192,18 @@ class CleanMapConfig:
         return to_dict(self)
 
 
+#: File suffixes of an architecture file (JSON or YAML).
+ARCHITECTURE_SUFFIXES = (".json", ".yaml", ".yml")
+
+
+def architecture_names(config_dir: Path) -> list[str]:
+    """Names (file stems) of the architecture files in ``config_dir``."""
+    return sorted(p.stem for p in config_dir.iterdir() if p.suffix in ARCHITECTURE_SUFFIXES)
+
+
 def available_architectures() -> list[str]:
     """Names of the architecture files shipped in ``cleanmap_train/model/configs``."""
-    return sorted(p.stem for p in CONFIG_DIR.iterdir() if p.suffix in (".json", ".yaml", ".yml"))
+    return architecture_names(CONFIG_DIR)
 
 
 def _read_mapping(path: Path) -> dict:
@@ -206,26 +217,28 @@ def _read_mapping(path: Path) -> dict:
     return data
 
 
-def resolve_architecture_path(name_or_path: str | Path) -> Path:
-    """A shipped architecture name or a file path -> the file (``ConfigError`` if neither)."""
+def resolve_architecture_path(name_or_path: str | Path, config_dir: Path = CONFIG_DIR,
+                              what: str = "architecture") -> Path:
+    """A name shipped in ``config_dir`` or a file path -> the file (``ConfigError`` if neither)."""
     p = Path(name_or_path)
     if p.is_file():
         return p
-    for suffix in (".json", ".yaml", ".yml"):
-        cand = CONFIG_DIR / f"{name_or_path}{suffix}"
+    for suffix in ARCHITECTURE_SUFFIXES:
+        cand = config_dir / f"{name_or_path}{suffix}"
         if cand.is_file():
             return cand
-    raise ConfigError(f"architecture {str(name_or_path)!r}: neither a file nor a known name "
-                      f"(known: {', '.join(available_architectures())})")
+    raise ConfigError(f"{what} {str(name_or_path)!r}: neither a file nor a known name "
+                      f"(known: {', '.join(architecture_names(config_dir))})")
 
 
-def _flatten(overrides: dict[str, Any], prefix: str = "") -> list[str]:
-    """Nested and/or dotted mapping -> ``["a.b=<json>"]``; nested mappings merge key by key."""
+def override_items(overrides: dict[str, Any], prefix: str = "") -> list[str]:
+    """Nested and/or dotted mapping -> ``["a.b=<json>"]`` for :func:`~cleanmap_train.config.apply_overrides`;
+    nested mappings merge key by key."""
     items = []
     for key, value in overrides.items():
         dotted = f"{prefix}{key}"
         if isinstance(value, dict) and value:
-            items += _flatten(value, dotted + ".")
+            items += override_items(value, dotted + ".")
         else:
             text = json.dumps(value)
             if isinstance(value, float) and "e" in text and "." not in text:
@@ -234,20 +247,24 @@ def _flatten(overrides: dict[str, Any], prefix: str = "") -> list[str]:
     return items
 
 
-def load_architecture(name_or_path: str | Path, overrides: dict[str, Any] | list[str] | None = None
-                      ) -> CleanMapConfig:
-    """Load an architecture by name or path, strictly, with optional overrides.
-
-    ``overrides`` is a mapping, nested (``{"vision": {"frozen": False}}``) or dotted
-    (``{"vision.frozen": False}``), or a list ``["vision.frozen=false"]``; unknown keys are
-    errors naming the key and the file.
-    """
-    path = resolve_architecture_path(name_or_path)
+def read_architecture(cls: type[T], name_or_path: str | Path, overrides: dict[str, Any] | list[str] | None = None,
+                      *, config_dir: Path = CONFIG_DIR, what: str = "architecture") -> T:
+    """The architecture file ``name_or_path`` (a name in ``config_dir`` or a path) as ``cls``,
+    strictly, with ``overrides`` applied first: a mapping, nested (``{"vision": {"frozen": False}}``)
+    or dotted (``{"vision.frozen": False}``), or a list ``["vision.frozen=false"]``. Unknown keys
+    and wrong types are ``ConfigError`` naming the key and the file."""
+    path = resolve_architecture_path(name_or_path, config_dir, what)
     data = _read_mapping(path)
     if overrides:
-        items = overrides if isinstance(overrides, list) else _flatten(overrides)
-        data = apply_overrides(data, items)
-    return from_dict(CleanMapConfig, data, source=str(path))
+        data = apply_overrides(data, overrides if isinstance(overrides, list) else override_items(overrides))
+    return from_dict(cls, data, source=str(path))
+
+
+def load_architecture(name_or_path: str | Path, overrides: dict[str, Any] | list[str] | None = None
+                      ) -> CleanMapConfig:
+    """Load a scoring-model architecture (``model/configs``) by name or path, strictly, with
+    optional overrides (see :func:`read_architecture`)."""
+    return read_architecture(CleanMapConfig, name_or_path, overrides)
 
 
 def config_from_dict(data: dict, source: str) -> CleanMapConfig:

@@ -38,7 +38,7 @@ from ..factors import (
 from .configs import TemplateConfig
 
 IGNORE_INDEX = -100
-TINY_SPECIAL_TOKENS = ("<unk>", "<s>", "</s>", "<pad>")  # ids 0..3, LLaMA's order for unk/bos/eos
+TINY_RESERVED_TOKENS = ("<unk>", "<s>", "</s>", "<pad>")  # ids 0..3, LLaMA's order for unk/bos/eos
 
 # Words of scene descriptions (the description task's answers) so that the tiny vocabulary has
 # whole-word pieces for them; any other text still encodes through the byte-level fallback.
@@ -70,8 +70,8 @@ def _tiny_corpus() -> list[str]:
 
 def build_tiny_tokenizer(vocab_size: int = 512, pad_token: str = "<pad>") -> PreTrainedTokenizerFast:
     """The deterministic local tiny tokenizer (byte-level BPE, digits split one per token)."""
-    if pad_token not in TINY_SPECIAL_TOKENS:
-        raise ValueError(f"template.pad_token {pad_token!r} is not a tiny-tokenizer special token {TINY_SPECIAL_TOKENS}")
+    if pad_token not in TINY_RESERVED_TOKENS:
+        raise ValueError(f"template.pad_token {pad_token!r} is not a tiny-tokenizer special token {TINY_RESERVED_TOKENS}")
     tok = Tokenizer(models.BPE(unk_token="<unk>"))
     tok.pre_tokenizer = pre_tokenizers.Sequence([
         pre_tokenizers.Digits(individual_digits=True),
@@ -79,7 +79,7 @@ def build_tiny_tokenizer(vocab_size: int = 512, pad_token: str = "<pad>") -> Pre
     ])
     tok.decoder = decoders.ByteLevel()
     trainer = trainers.BpeTrainer(
-        vocab_size=vocab_size, min_frequency=1, special_tokens=list(TINY_SPECIAL_TOKENS),
+        vocab_size=vocab_size, min_frequency=1, special_tokens=list(TINY_RESERVED_TOKENS),
         initial_alphabet=pre_tokenizers.ByteLevel.alphabet(), show_progress=False,
     )
     tok.train_from_iterator(_tiny_corpus(), trainer=trainer)
