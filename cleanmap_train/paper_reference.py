@@ -35,7 +35,6 @@ ALIGNMENT = MappingProxyType({
 })
 
 #: The paper's AME table (docs/method.md, "AME"): AME in metres per link area and policy.
-FUSION_POLICIES = ("baseline", "seq1", "seq3", "seq5", "threshold")
 FUSION_AME = MappingProxyType({
     6: {"baseline": 0.39, "seq1": 0.31, "seq3": 0.30, "seq5": 0.34, "threshold": 0.33},
     8: {"baseline": 0.41, "seq1": 0.29, "seq3": 0.27, "seq5": 0.36, "threshold": 0.34},
@@ -54,6 +53,5 @@ FUSION_MAP_CONFIDENCES = MappingProxyType({
     67: (8.35, 7.75, 7.25, 5.97, 5.96),
     73: (8.57, 7.82, 7.75, 5.82, 5.57),
 })
-#: The recommended confidence threshold for map updates and the max permitted lane error (m).
-UPDATE_THRESHOLD = 7.0
+#: The max permitted lane-line error the paper cites (m).
 MAX_PERMITTED_LANE_ERROR_M = 0.32

@@ -38,10 +38,6 @@ FEATURES = datasets.Features({
 })
 
 
-class SchemaError(ValueError):
-    """A dataset or row does not follow :data:`FEATURES`; the message names the row and column."""
-
-
 def check_score(key: str, value) -> int | None:
     """A factor value -> int in 0..10 or None; raises ``ValueError`` with the problem.
 

@@ -26,7 +26,6 @@ from .config import resolve_path
 from .runner import StageContext
 from .stages import open_scorer, recipe_image_size
 
-SOURCES = ("model", "oracle_labels", "simulated")
 SOURCE_WORDS = {
     "model": "trained model's DPCS of images rendered at each image's quality",
     "oracle_labels": "DPCS of the same rendered images' generator labels",

@@ -216,12 +216,6 @@ def _cluster_lines(p: np.ndarray, config: DBSCANFusionConfig) -> list[tuple[np.n
     return out
 
 
-def cluster_to_polylines(points: np.ndarray, config: DBSCANFusionConfig) -> list[np.ndarray]:
-    """Polylines ``(K, 2)`` through one cluster's points: line tracks along the cluster's
-    principal direction (numpy SVD), split at gaps, smoothed, short pieces dropped."""
-    return [line for line, _ in _cluster_lines(as_points(points), config)]
-
-
 def fuse_points(points: np.ndarray, source: np.ndarray, config: DBSCANFusionConfig = DBSCANFusionConfig(),
                 *, lane_type: str = "fused", n_selected: int | None = None) -> FusionOutput:
     """Cluster lane points and turn the clusters into lane lines.

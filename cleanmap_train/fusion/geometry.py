@@ -76,12 +76,6 @@ def polyline_tangents(points: np.ndarray) -> np.ndarray:
     return d / n
 
 
-def rotation_matrix(angle_rad: float) -> np.ndarray:
-    """2x2 rotation by ``angle_rad`` (counter-clockwise)."""
-    c, s = np.cos(angle_rad), np.sin(angle_rad)
-    return np.array([[c, -s], [s, c]])
-
-
 def principal_axes(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Centroid ``(2,)``, principal direction ``(2,)`` and normal ``(2,)`` of points (numpy SVD)."""
     p = as_points(points)
