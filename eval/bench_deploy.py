@@ -79,7 +79,7 @@ def measure(model_dir: str, scoring: dict, data: str, max_images: int, repeats: 
     import datasets
 
     from cleanmap_train.config import from_dict
-    from cleanmap_train.scoring import Scorer, ScoringConfig
+    from cleanmap_train.scoring import ScoringConfig, load_scorer
 
     ds = datasets.load_from_disk(data)
     ds = ds.select(range(min(max_images, len(ds))))
@@ -92,7 +92,7 @@ def measure(model_dir: str, scoring: dict, data: str, max_images: int, repeats: 
 
         scorer = OnnxStudentScorer(model_dir, config, threads=threads)  # the same thread budget as torch
     else:
-        scorer = Scorer.from_pretrained(model_dir, config=config, device="cpu")
+        scorer = load_scorer(model_dir, config=config, device="cpu")
     scorer.score_images(images[:THROUGHPUT_BATCH])  # warm-up
     single = []
     for im in images:

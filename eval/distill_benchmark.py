@@ -76,7 +76,7 @@ def measure(model_dir: str, scoring: dict, data: str, split: str | None, max_ima
 
     from cleanmap_train.config import from_dict
     from cleanmap_train.distill import count_parameters
-    from cleanmap_train.scoring import Scorer, ScoringConfig
+    from cleanmap_train.scoring import ScoringConfig, load_scorer
 
     ds = load_held_out(data, split, max_images)
     images = [ds[i]["image"].convert("RGB") for i in range(len(ds))]
@@ -86,7 +86,7 @@ def measure(model_dir: str, scoring: dict, data: str, split: str | None, max_ima
         torch.cuda.reset_peak_memory_stats()
     rss_before = _peak_rss_mib()
     config = from_dict(ScoringConfig, dict(scoring, device=device))
-    scorer = Scorer.from_pretrained(model_dir, config=config, device=device)
+    scorer = load_scorer(model_dir, config=config, device=device)
     params = count_parameters(scorer.model)
     scorer.score_images(images[: config.batch_size])  # warm-up (allocator, kernels, caches)
     times, rows = [], None

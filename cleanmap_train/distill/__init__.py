@@ -10,25 +10,40 @@ and DPCS keep the paper's definition. Train with ``cleanmap train --config
 recipes/distill_student.yaml`` (``kind: distill``, the same loop); score with ``cleanmap score
 --model STUDENT_DIR``; compare with ``eval/distill_benchmark.py``.
 
-Importing this package registers the student's scorer (``model_type: cleanmap_student``) with
-:func:`cleanmap_train.scoring.register_scorer`; the scoring package also imports it on demand.
+This package plugs into the lower layers through the entry points of ``pyproject.toml``; neither
+``cleanmap_train.train`` nor ``cleanmap_train.scoring`` names it:
+
+* ``cleanmap_train.training_kinds``: ``distill`` -> :data:`.kind.DISTILL_KIND` (the recipe's
+  ``distill:`` section and the model, datasets and evaluation the loop runs);
+* ``cleanmap_train.scorers``: ``cleanmap_student`` -> :meth:`StudentScorer.from_pretrained`,
+  ``cleanmap_student_onnx`` -> :func:`.onnx_scorer.load_onnx_scorer`.
+
+Names are imported on first use (PEP 562), so reading a recipe's ``distill:`` section
+(:mod:`.config`) loads no model code.
 """
 
-from .config import DistillSection
-from .losses import DistillLoss, distillation_loss, kd_kl
-from .scorer import StudentScorer, rows_from_stored
-from .student import (
-    STUDENT_MODEL_TYPE,
-    CleanMapStudent,
-    StudentConfig,
-    available_students,
-    count_parameters,
-    load_student_architecture,
-)
-from .teacher import CacheStats, TeacherCache, TeacherTargets, teacher_fingerprint
+import importlib
 
-__all__ = [
-    "DistillSection", "DistillLoss", "distillation_loss", "kd_kl", "StudentScorer", "rows_from_stored",
-    "STUDENT_MODEL_TYPE", "CleanMapStudent", "StudentConfig", "available_students", "count_parameters",
-    "load_student_architecture", "CacheStats", "TeacherCache", "TeacherTargets", "teacher_fingerprint",
-]
+#: Public name -> the submodule that defines it.
+_EXPORTS: dict[str, str] = {
+    "DistillSection": "config",
+    "DistillLoss": "losses", "distillation_loss": "losses", "kd_kl": "losses",
+    "StudentScorer": "scorer", "rows_from_stored": "scorer",
+    "STUDENT_MODEL_TYPE": "student", "CleanMapStudent": "student", "StudentConfig": "student",
+    "available_students": "student", "count_parameters": "student", "load_student_architecture": "student",
+    "CacheStats": "teacher", "TeacherCache": "teacher", "teacher_fingerprint": "teacher",
+    "TeacherTargets": "targets",
+}
+__all__ = list(_EXPORTS)
+
+
+def __getattr__(name: str):
+    if name not in _EXPORTS:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(importlib.import_module(f".{_EXPORTS[name]}", __name__), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))

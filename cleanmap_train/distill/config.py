@@ -7,7 +7,8 @@ how the loss mixes the teacher's distributions with the labels::
 
     loss = kd_ratio * T^2 * KL(teacher_T || student_T) + (1 - kd_ratio) * CE(labels)
 
-Kept free of heavy imports: :mod:`cleanmap_train.train.recipe` imports it to type the recipe.
+The section is registered with the ``distill`` training kind (:mod:`.kind`), through which the
+recipe parses it; kept free of heavy imports, so reading a recipe loads no model code.
 """
 
 from __future__ import annotations
@@ -23,8 +24,8 @@ class DistillSection:
     """Teacher, cache and loss settings of a distillation run.
 
     Attributes:
-        teacher: (required for ``kind: distill``) an exported scorer directory (``cleanmap export`` output, or any directory
-            ``Scorer.from_pretrained`` opens). Frozen and run in inference mode, once per image.
+        teacher: (required) an exported scorer directory (``cleanmap export`` output, or any directory
+            :func:`cleanmap_train.scoring.load_scorer` opens). Frozen and run in inference mode, once per image.
         kd_ratio: weight of the distillation term; ``1 - kd_ratio`` weighs the cross-entropy on
             the labels (rows without a label for a factor contribute no CE for it).
         temperature: T of the softened distributions; the KL term is multiplied by T^2 so its
@@ -47,6 +48,8 @@ class DistillSection:
     teacher_dtype: Literal["auto", "float32", "bfloat16", "float16"] = "auto"
 
     def __post_init__(self):
+        if not self.teacher:
+            raise ValueError("kind: distill needs distill.teacher (an exported scorer directory)")
         if not 0.0 <= self.kd_ratio <= 1.0:
             raise ValueError(f"distill.kd_ratio must be in [0, 1], got {self.kd_ratio}")
         if not self.temperature > 0.0:

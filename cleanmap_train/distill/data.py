@@ -10,8 +10,6 @@ is 1 for "clear" and 0 for "unclear". Tasks the recipe does not list, and null l
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
-
 import datasets
 import numpy as np
 import torch
@@ -21,10 +19,7 @@ from ..data.images import load_image
 from ..data.instructions import LANE_CLARITY_TASK, instruction_samples
 from ..factors import FACTORS, LANE_CLARITY_POSITIVE
 from .losses import NO_LABEL
-
-if TYPE_CHECKING:  # teacher.py imports read_image from here
-    from .teacher import TeacherTargets
-
+from .targets import TeacherTargets
 
 #: The package's one image decoder (:func:`cleanmap_train.data.images.load_image`), under the
 #: name :mod:`.teacher` imports: ``read_image(value, where)``; errors name ``where``.

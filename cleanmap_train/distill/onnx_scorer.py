@@ -6,8 +6,9 @@ with the tower's interpolation, centre crop, /255, mean/std normalisation), so n
 image. The rows come from the same :func:`cleanmap_train.scoring.rows.score_rows` as the PyTorch
 student's (docs/method.md, "Answer scoring from logits" to "GCS and DPCS"): softmax of the stored
 logits in float64, C_L = sigmoid(clear logit), the degradation head flipped back to its prompt's
-scale. Importing this module registers the loader; ``cleanmap_train.scoring.loaders`` imports it
-on demand when it meets an ONNX student directory.
+scale. :func:`load_onnx_scorer` is the loader of ``model_type: cleanmap_student_onnx``, declared as
+an entry point of the ``cleanmap_train.scorers`` group in ``pyproject.toml`` (see
+:mod:`cleanmap_train.scoring.loaders`).
 """
 
 from __future__ import annotations
@@ -18,7 +19,6 @@ from pathlib import Path
 import numpy as np
 from PIL import Image
 
-from ..scoring.loaders import register_scorer
 from ..scoring.rows import score_rows
 from ..scoring.settings import ScoringConfig
 from .scorer import answer_probs_from_stored
@@ -131,8 +131,6 @@ class OnnxStudentScorer:
         return rows
 
 
-def _load_onnx_scorer(directory: Path, config: ScoringConfig, device):
+def load_onnx_scorer(directory: Path, config: ScoringConfig | None = None, device=None) -> OnnxStudentScorer:
+    """The scorer loader of ``model_type: cleanmap_student_onnx`` (``(directory, config, device)``)."""
     return OnnxStudentScorer(directory, config, device=device)
-
-
-register_scorer(ONNX_MODEL_TYPE, _load_onnx_scorer)

@@ -5,8 +5,10 @@ It has the :class:`cleanmap_train.scoring.Scorer` surface that the score runner,
 benchmark use (``config``, ``score_images``, ``score_pixel_values``, ``distributions``,
 ``pixel_values``), and builds its rows with the same :func:`cleanmap_train.scoring.rows.score_rows`
 as the MLLM: VACW, ceil, S_L, GCS and DPCS are computed by one function for both, so a student
-row means exactly what a teacher row means. Importing this module registers the loader;
-``cleanmap_train.scoring.loaders`` imports it on demand when it meets a student directory.
+row means exactly what a teacher row means. :meth:`StudentScorer.from_pretrained` is the loader of
+``model_type: cleanmap_student``, declared as an entry point of the ``cleanmap_train.scorers``
+group in ``pyproject.toml``, so :func:`cleanmap_train.scoring.load_scorer` opens a student
+directory without the scoring package naming this one.
 """
 
 from __future__ import annotations
@@ -18,10 +20,9 @@ import torch
 
 from .. import confidence as conf
 from ..scoring.base import BaseScorer
-from ..scoring.loaders import register_scorer
 from ..scoring.rows import score_rows, stored_distribution
 from ..scoring.settings import ScoringConfig
-from .student import STUDENT_MODEL_TYPE, CleanMapStudent
+from .student import CleanMapStudent
 
 
 def answer_probs_from_stored(stored: np.ndarray, head_keys: tuple[str, ...], keys: tuple[str, ...]
@@ -59,8 +60,10 @@ class StudentScorer(BaseScorer):
         super().__init__(student, config, device)
 
     @classmethod
-    def from_pretrained(cls, directory: str | Path, config: ScoringConfig | None = None, device=None):
-        """Open a student directory; ``config`` defaults to its ``scoring_config.json``."""
+    def from_pretrained(cls, directory: str | Path, config: ScoringConfig | None = None, device=None
+                        ) -> StudentScorer:
+        """Open a student directory; ``config`` defaults to its ``scoring_config.json``. The scorer
+        loader of ``model_type: cleanmap_student`` (``(directory, config, device)``)."""
         return cls(CleanMapStudent.from_pretrained(directory), config or ScoringConfig.for_directory(directory),
                    device=device)
 
@@ -76,10 +79,3 @@ class StudentScorer(BaseScorer):
         ``Scorer.distributions`` returns them (so the degradation head is flipped back)."""
         probs, c_l = self.stored_distributions(pixel_values)
         return answer_probs_from_stored(probs, self.model.factor_keys, self.config.factor_keys), c_l
-
-
-def _load_student_scorer(directory: Path, config: ScoringConfig, device):
-    return StudentScorer(CleanMapStudent.from_pretrained(directory), config, device=device)
-
-
-register_scorer(STUDENT_MODEL_TYPE, _load_student_scorer)

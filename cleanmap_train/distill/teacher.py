@@ -39,6 +39,9 @@ from ..factors import NUM_ANSWERS
 from ..scoring.loaders import load_scorer
 from ..scoring.settings import ScoringConfig
 from .data import read_image
+from .targets import TeacherTargets
+
+__all__ = ["TeacherCache", "TeacherCacheError", "TeacherTargets", "CacheStats", "teacher_fingerprint", "dataset_key"]
 
 PART_SIZE = 256
 TEACHER_INFO = "teacher.json"
@@ -71,23 +74,6 @@ def dataset_key(dataset) -> str:
     if not fp:
         raise ValueError("dataset has no fingerprint; pass dataset_key explicitly")
     return str(fp)
-
-
-@dataclass(frozen=True)
-class TeacherTargets:
-    """The teacher's outputs for the rows of one dataset, in row order.
-
-    Attributes:
-        ids: image ids (the dataset's ``id`` column, as strings).
-        factor_keys: factor order of the second axis of ``distributions``.
-        distributions: (N, F, 11) P(stored value = i) per factor.
-        c_l: (N,) lane-clarity confidence C_L.
-    """
-
-    ids: tuple[str, ...]
-    factor_keys: tuple[str, ...]
-    distributions: np.ndarray
-    c_l: np.ndarray
 
 
 @dataclass(frozen=True)

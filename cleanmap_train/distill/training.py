@@ -1,8 +1,9 @@
 """What a ``kind: distill`` recipe plugs into the accelerate training loop.
 
 ``cleanmap train --config recipes/distill_student.yaml`` runs :func:`cleanmap_train.train.train`
-as for the MLLM; for ``kind: distill`` the loop asks :func:`build_distill_parts` for its model,
-datasets and held-out evaluation instead of building the MLLM. Everything else (seeding, AdamW
+as for the MLLM; for ``kind: distill`` the loop asks the training-kind registry
+(:mod:`cleanmap_train.train.kinds`, the ``distill`` kind of :mod:`.kind`) for its model, datasets
+and held-out evaluation, which :func:`build_distill_parts` builds, instead of building the MLLM. Everything else (seeding, AdamW
 and the schedule, gradient accumulation, mixed precision, logging, checkpoints, resume, the
 final ``save_pretrained``) is the loop's own.
 
@@ -18,8 +19,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
-from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -28,7 +28,11 @@ from scipy import stats
 from torch import nn
 
 from .. import confidence as conf
+from ..config import ConfigError
 from ..scoring.settings import ScoringConfig
+from ..train.kinds import TrainParts
+from ..train.recipe import expand_tasks
+from ..train.samples import load_splits
 from .data import DistillDataset
 from .losses import NO_LABEL, clarity_kd_kl, distillation_loss, kd_kl
 from .scorer import rows_from_stored
@@ -71,15 +75,12 @@ class DistillationModel(nn.Module):
 
 
 @dataclass
-class DistillParts:
-    """The model, the two datasets and the held-out evaluation the loop runs."""
+class DistillParts(TrainParts):
+    """The model (a :class:`DistillationModel`), the two datasets (:class:`DistillDataset`) and the
+    held-out evaluation the loop runs (torch's default collate stacks the example tensors), and
+    what the teacher cache did (``cache_info``, also in ``OUTPUT_DIR/teacher_cache.json``)."""
 
-    model: DistillationModel
-    train_set: DistillDataset
-    eval_set: DistillDataset
-    evaluate: Callable[..., dict]
-    cache_info: dict
-    collate_fn: Callable | None = None  # torch's default collate stacks the example tensors
+    cache_info: dict = field(default_factory=dict)
 
 
 def teacher_scoring_config(recipe) -> ScoringConfig:
@@ -95,15 +96,12 @@ def build_distill_parts(recipe, accelerator) -> DistillParts:
     Call after the seed is set (the student's init is random). ``recipe.model.architecture`` is a
     student architecture (``distill/configs``); its heads are set to the factors the teacher scores.
     """
-    from ..train.recipe import expand_tasks
-    from ..train.samples import load_splits
-
     d, data, run = recipe.distill, recipe.data, recipe.run
     if data.path is None:
-        raise ValueError("data.path is not set: give --data DIR (a datasets save_to_disk directory)")
+        raise ConfigError("data.path is not set: give --data DIR (a datasets save_to_disk directory)")
     teacher = Path(d.teacher)
     if not (teacher / "config.json").is_file():
-        raise FileNotFoundError(f"distill.teacher {teacher}: not an exported model directory (no config.json)")
+        raise ConfigError(f"distill.teacher {teacher}: not an exported model directory (no config.json)")
     scoring = teacher_scoring_config(recipe)
     cfg = load_student_architecture(recipe.model.architecture, recipe.model.overrides)
     cfg = dataclasses.replace(cfg, factors=scoring.factor_keys)
@@ -148,7 +146,7 @@ def build_distill_parts(recipe, accelerator) -> DistillParts:
     def evaluate(model, dataset, batch_size, accelerator) -> dict:
         return evaluate_distillation(model, dataset, batch_size, accelerator, scoring)
 
-    return DistillParts(model, train_set, eval_set, evaluate, info)
+    return DistillParts(model, train_set, eval_set, evaluate, cache_info=info)
 
 
 @torch.no_grad()

@@ -3,9 +3,11 @@ the score runner, deployable export.
 
 Public API:
 
+* :func:`load_scorer` - the one way to open a model directory of any registered ``model_type``
+  (the MLLM, the distilled students, a plug-in's; :mod:`.loaders`, :func:`register_scorer`);
 * :class:`Scorer` - exact per-factor score distributions (whole answer sequences, so "1" and
   "10" differ), one vision pass and one shared prefix per image, VACW / GCS / DPCS rows;
-  ``Scorer.from_pretrained(dir)`` opens any registered ``model_type`` (:func:`register_scorer`);
+  ``Scorer.from_pretrained(dir)`` opens an MLLM directory only;
 * :func:`score_dataset` - a folder / file list / saved dataset -> restartable JSONL or Parquet;
 * :class:`ScoringConfig` - factor set, variant, visibility route, batch size, dtype, device;
 * :func:`export_checkpoint` - a training checkpoint -> a self-contained, parity-checked directory.
@@ -28,6 +30,7 @@ _EXPORTS: dict[str, str] = {
     "register_scorer": "loaders",
     "registered_model_types": "loaders",
     "load_scorer": "loaders",
+    "scorer_loader": "loaders",
 }
 __all__ = list(_EXPORTS)
 

@@ -1,60 +1,86 @@
 """Which scorer opens a model directory: a registry keyed by ``config.json``'s ``model_type``.
 
-``Scorer.from_pretrained(dir)`` and ``cleanmap score --model DIR`` read ``model_type`` and call
-the loader registered for it. The MLLM (``cleanmap_mllm``) is registered here; another package
-(e.g. a distilled vision-only student, ``cleanmap_student``) registers its own loader with
-:func:`register_scorer` when it is imported. A loader takes ``(directory, config, device)`` and
-returns an object with ``config`` (a :class:`ScoringConfig`) and ``score_images(images) -> rows``
-(rows as built by :func:`cleanmap_train.scoring.rows.score_rows`).
+:func:`load_scorer` is the one entry point: it reads ``model_type`` (:mod:`.model_dir`) and calls
+the loader registered for it, as ``transformers``' ``AutoModel.from_pretrained`` picks a class
+by the same key. A loader takes ``(directory, config, device)`` and returns a scorer: an object
+with ``config`` (a :class:`ScoringConfig`) and ``score_images(images) -> rows`` (rows as built
+by :func:`cleanmap_train.scoring.rows.score_rows`). The MLLM (``cleanmap_mllm``, the
+:class:`~cleanmap_train.scoring.Scorer`) is this package's own and registered here.
 
-A directory exported with ``--merge-lora`` holds the merged LLM and ``"adapter": null``;
-``CleanMapModel.from_pretrained`` opens it without peft.
+Other model types plug in without this package naming them, in either of two ways:
+
+* **an entry point** in the group :data:`ENTRY_POINT_GROUP` of the providing distribution's
+  ``pyproject.toml``, named by the model type and pointing at the loader::
+
+      [project.entry-points."cleanmap_train.scorers"]
+      cleanmap_student = "cleanmap_train.distill.scorer:StudentScorer.from_pretrained"
+
+  It is read with :func:`cleanmap_train.plugins.entry_points` (the packaging spec,
+  https://packaging.python.org/en/latest/specifications/entry-points/) and imported only when a
+  directory of that type is opened. This is how the distilled students of
+  :mod:`cleanmap_train.distill` register, and what a user who ``pip install``\\ s a package
+  expects: the new ``model_type`` opens with no import and no code change (the mechanism pytest
+  plugins and ``console_scripts`` use);
+* **in process**, :func:`register_scorer` (as ``AutoModel.register``), for a notebook or a test.
+
+A registration in process wins over an entry point of the same name.
 """
 
 from __future__ import annotations
 
-import importlib
 from collections.abc import Callable
+from importlib import metadata
 from pathlib import Path
 from typing import Any
 
-from ..config import read_json
+from ..config import ConfigError
+from ..plugins import entry_points
+from .model_dir import CONFIG_NAME, MLLM_MODEL_TYPE, open_mllm, read_model_config
 from .settings import ScoringConfig
 
+__all__ = ["ENTRY_POINT_GROUP", "ScorerLoader", "register_scorer", "registered_model_types", "scorer_loader",
+           "load_scorer", "read_model_config", "open_mllm", "CONFIG_NAME", "MLLM_MODEL_TYPE"]
+
 ScorerLoader = Callable[[Path, ScoringConfig, Any], Any]
-CONFIG_NAME = "config.json"
-MLLM_MODEL_TYPE = "cleanmap_mllm"
+#: The entry-point group scorer loaders are declared in (name: the model type).
+ENTRY_POINT_GROUP = "cleanmap_train.scorers"
 
 _LOADERS: dict[str, ScorerLoader] = {}
-#: Model types whose loader another package registers; imported on first use, so that
-#: ``Scorer.from_pretrained(dir)`` needs no import by the user.
-LAZY_SCORER_MODULES: dict[str, str] = {"cleanmap_student": "cleanmap_train.distill.scorer",
-                                        "cleanmap_student_onnx": "cleanmap_train.distill.onnx_scorer"}
 
 
 def register_scorer(model_type: str, loader: ScorerLoader, *, replace: bool = False) -> None:
-    """Make ``Scorer.from_pretrained`` open directories whose ``model_type`` is ``model_type``."""
+    """Make :func:`load_scorer` open directories whose ``model_type`` is ``model_type``."""
     if model_type in _LOADERS and _LOADERS[model_type] is not loader and not replace:
         raise ValueError(f"a scorer loader for model_type {model_type!r} is already registered")
     _LOADERS[model_type] = loader
 
 
+def _declared() -> dict[str, metadata.EntryPoint]:
+    """The entry points of :data:`ENTRY_POINT_GROUP` by name (nothing is imported)."""
+    return entry_points(ENTRY_POINT_GROUP)
+
+
 def registered_model_types() -> tuple[str, ...]:
-    return tuple(sorted(_LOADERS))
+    """Every model type :func:`load_scorer` opens: registered in process or declared as an entry point."""
+    return tuple(sorted(set(_LOADERS) | set(_declared())))
 
 
-def read_model_config(directory: str | Path) -> dict:
-    """``config.json`` of a model directory (errors name the file)."""
-    d = Path(directory)
-    path = d / CONFIG_NAME
-    if not d.is_dir():
-        raise FileNotFoundError(f"{d}: no such model directory")
-    if not path.is_file():
-        raise FileNotFoundError(f"{d}: not a model directory (no {CONFIG_NAME})")
-    data = read_json(path)
-    if not isinstance(data, dict) or not isinstance(data.get("model_type"), str):
-        raise ValueError(f"{path}: no 'model_type'; cannot tell which scorer opens it")
-    return data
+def scorer_loader(model_type: str, source: str = "model_type") -> ScorerLoader:
+    """The loader of ``model_type`` (an entry point is imported on first use and kept).
+
+    Raises:
+        ConfigError: no loader is registered or declared for it (``source`` names where the type was read).
+    """
+    if model_type not in _LOADERS:
+        declared = _declared()
+        if model_type not in declared:
+            raise ConfigError(f"{source}: no scorer registered for model_type {model_type!r} (registered: "
+                              f"{', '.join(registered_model_types())}); a package declares one in the "
+                              f"{ENTRY_POINT_GROUP!r} entry-point group (reinstall a source checkout with "
+                              "pip install -e . after changing it) or calls "
+                              "cleanmap_train.scoring.register_scorer")
+        _LOADERS[model_type] = declared[model_type].load()
+    return _LOADERS[model_type]
 
 
 def load_scorer(directory: str | Path, config: ScoringConfig | None = None, device=None):
@@ -63,21 +89,8 @@ def load_scorer(directory: str | Path, config: ScoringConfig | None = None, devi
     ``config`` defaults to the directory's ``scoring_config.json`` (or the paper's defaults).
     """
     d = Path(directory)
-    model_type = read_model_config(d)["model_type"]
-    if model_type not in _LOADERS and model_type in LAZY_SCORER_MODULES:
-        importlib.import_module(LAZY_SCORER_MODULES[model_type])
-    if model_type not in _LOADERS:
-        raise ValueError(f"{d / CONFIG_NAME}: no scorer registered for model_type {model_type!r} "
-                         f"(registered: {', '.join(registered_model_types())}); the package that defines "
-                         "it must call cleanmap_train.scoring.register_scorer when imported")
-    return _LOADERS[model_type](d, config or ScoringConfig.for_directory(d), device)
-
-
-def open_mllm(directory: str | Path):
-    """A :class:`~cleanmap_train.model.CleanMapModel` from its directory, merged exports included."""
-    from ..model import CleanMapModel
-
-    return CleanMapModel.from_pretrained(directory)
+    loader = scorer_loader(read_model_config(d)["model_type"], str(d / CONFIG_NAME))
+    return loader(d, config or ScoringConfig.for_directory(d), device)
 
 
 def _load_mllm_scorer(directory: Path, config: ScoringConfig, device):

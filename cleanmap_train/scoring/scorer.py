@@ -17,7 +17,8 @@ deployed scorer and training's held-out evaluation (:mod:`cleanmap_train.train.e
 builds the Scorer with ``place=False`` over the model it trains) both turn those into
 probabilities with :meth:`AnswerLogits.distributions`, so they read the same numbers.
 
-``Scorer.from_pretrained(dir)`` opens any registered model type (:mod:`.loaders`).
+``Scorer.from_pretrained(dir)`` opens an MLLM directory and returns a :class:`Scorer`;
+:func:`cleanmap_train.scoring.load_scorer` opens any registered model type (:mod:`.loaders`).
 """
 
 from __future__ import annotations
@@ -32,9 +33,11 @@ import torch
 from transformers import DynamicCache
 
 from .. import confidence as conf
+from ..config import ConfigError
 from ..factors import FACTORS, LANE_CLARITY_PROMPT
 from .base import BaseScorer
 from .candidates import CandidateTree, answer_sequences, lane_clarity_token, lane_unclarity_token
+from .model_dir import CONFIG_NAME, MLLM_MODEL_TYPE, open_mllm, read_model_config
 from .packing import LANE_CLARITY_TASK, PackedPrompts, PromptBlock, choose_rows
 from .settings import ScoringConfig
 
@@ -144,11 +147,18 @@ class Scorer(BaseScorer):
         return choose_rows(blocks, prefix_len, hidden, getattr(cfg, "intermediate_size", None) or 4 * hidden)
 
     @classmethod
-    def from_pretrained(cls, directory: str | Path, config: ScoringConfig | None = None, **kwargs):
-        """Open a model directory by its ``config.json`` ``model_type`` (see :mod:`.loaders`)."""
-        from .loaders import load_scorer
-
-        return load_scorer(directory, config=config, **kwargs)
+    def from_pretrained(cls, directory: str | Path, config: ScoringConfig | None = None,
+                        device: str | torch.device | None = None) -> Scorer:
+        """Open an MLLM directory (``model_type: cleanmap_mllm``); ``config`` defaults to its
+        ``scoring_config.json``. Any other model type is a ``ConfigError`` pointing to
+        :func:`cleanmap_train.scoring.load_scorer`, which opens every registered type."""
+        d = Path(directory)
+        model_type = read_model_config(d)["model_type"]
+        if model_type != MLLM_MODEL_TYPE:
+            raise ConfigError(f"{d / CONFIG_NAME}: model_type {model_type!r} is not an MLLM ({MLLM_MODEL_TYPE!r}), "
+                              f"so Scorer cannot open it; open any registered model type with "
+                              f"cleanmap_train.scoring.load_scorer({str(d)!r})")
+        return cls(open_mllm(d), config or ScoringConfig.for_directory(d), device=device)
 
     # ------------------------------------------------------------------ passes
     @property

@@ -4,17 +4,25 @@ A recipe YAML (``recipes/*.yaml``) maps strictly onto :class:`TrainRecipe`: an u
 wrong type is an error naming the dotted key and the file. ``cleanmap train`` applies ``--data``,
 ``--output-dir``, ``--max-steps`` and dotted ``key=value`` overrides before the typed build. The
 resolved recipe is written to ``OUTPUT_DIR/recipe.yaml`` and into every checkpoint.
+
+``kind:`` names a training kind (:mod:`.kinds`): ``mllm`` (the default, the scoring MLLM) or one
+a package registers, e.g. ``distill``. A kind with a section of its own has it under the key
+named by the kind; :func:`recipe_class` gives the recipe dataclass with that section as a typed
+field (``recipe.distill``), so it is parsed, validated, overridden (``distill.kd_ratio=0.5``) and
+saved like every other section.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import functools
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
-from ..config import load_config
-from ..distill.config import DistillSection
+from ..config import ConfigError, apply_overrides, from_dict, load_yaml, to_dict
 from ..factors import FACTOR_KEYS, FACTOR_SETS
+from .kinds import MLLM_KIND, get_kind, registered_kinds
 from .pretrain import PretrainSection
 
 #: Instruction tasks besides the factor keys (the data contract's InstructionSample.task values).
@@ -142,7 +150,8 @@ class TrackingSection:
 
 @dataclass
 class TrainRecipe:
-    """A whole training run."""
+    """A whole training run. A kind with a section of its own is a subclass with one more field
+    (:func:`recipe_class`); build recipes with :func:`load_recipe` or :func:`recipe_from_dict`."""
 
     model: ModelSection
     data: DataSection = field(default_factory=DataSection)
@@ -150,18 +159,53 @@ class TrainRecipe:
     optim: OptimSection = field(default_factory=OptimSection)
     run: RunSection = field(default_factory=RunSection)
     tracking: TrackingSection = field(default_factory=TrackingSection)
-    kind: Literal["mllm", "distill"] = "mllm"  # distill: a student learns an exported scorer (distill/)
-    distill: DistillSection = field(default_factory=DistillSection)  # teacher and loss of kind: distill
+    kind: str = MLLM_KIND                # a training kind (train.kinds): mllm, or e.g. distill (distill/)
 
     def __post_init__(self):
-        if self.kind == "distill" and not self.distill.teacher:
-            raise ValueError("kind: distill needs distill.teacher (an exported scorer directory)")
-        if self.kind != "distill" and self.distill != DistillSection():
-            raise ValueError("the distill: section applies only to a kind: distill recipe")
-        if self.kind == "distill" and self.pretrain.steps:
+        spec = get_kind(self.kind)
+        if spec.section_cls is not None and type(self) is not recipe_class(self.kind):
+            raise ValueError(f"a kind: {self.kind} recipe has a {self.kind}: section; build it with "
+                             "load_recipe or recipe_from_dict")
+        if self.kind != MLLM_KIND and self.pretrain.steps:
             raise ValueError("pretrain.steps applies only to an mllm recipe")
+
+    def __reduce__(self):  # the class of a kind's recipe is made at run time: pickle by value
+        return recipe_from_dict, (to_dict(self),)
+
+
+@functools.cache
+def recipe_class(kind: str) -> type[TrainRecipe]:
+    """The recipe dataclass of ``kind``: :class:`TrainRecipe`, plus a required field named by the
+    kind and typed by its ``section_cls`` when it has one."""
+    spec = get_kind(kind)
+    if spec.section_cls is None:
+        return TrainRecipe
+    name = "".join(part.title() for part in kind.split("_")) + "Recipe"
+    cls = dataclasses.make_dataclass(name, [(kind, spec.section_cls, field(kw_only=True))], bases=(TrainRecipe,))
+    cls.__module__ = __name__
+    cls.__doc__ = f"A ``kind: {kind}`` recipe: :class:`TrainRecipe` and its ``{kind}:`` section."
+    return cls
+
+
+def recipe_from_dict(data: dict, source: str | None = None) -> TrainRecipe:
+    """Plain data (a parsed recipe YAML) -> the recipe of its ``kind`` (strict; errors name ``source``)."""
+    where = f"{source}: " if source else ""
+    kind = data.get("kind", MLLM_KIND)
+    if not isinstance(kind, str):
+        raise ConfigError(f"{where}kind: expected a string, got {type(kind).__name__} {kind!r}")
+    try:
+        cls = recipe_class(kind)
+    except ConfigError as e:
+        raise ConfigError(f"{where}{e}") from None
+    fields = {f.name for f in dataclasses.fields(cls)}
+    unknown = [k for k in data if k not in fields]
+    kinds = set(registered_kinds()) if unknown else set()
+    for other in (k for k in unknown if k in kinds):
+        raise ConfigError(f"{where}{other}: the {other}: section applies only to a kind: {other} recipe "
+                          f"(this one is kind: {kind})")
+    return from_dict(cls, data, source=source)
 
 
 def load_recipe(path: str | Path, overrides: list[str] | None = None) -> TrainRecipe:
-    """YAML recipe + dotted ``key=value`` overrides -> :class:`TrainRecipe` (strict)."""
-    return load_config(TrainRecipe, path, overrides)
+    """YAML recipe + dotted ``key=value`` overrides -> :class:`TrainRecipe` of its kind (strict)."""
+    return recipe_from_dict(apply_overrides(load_yaml(path), overrides or []), source=str(path))

@@ -45,14 +45,20 @@ def test_score_cli_rows_match_the_student_scorer(exported, synth_dir, tmp_path):
         assert 0.0 <= row["dpcs"] <= 10.0 and 0.0 < row["c_l"] < 1.0
 
 
-def test_scorer_registry_finds_the_student_without_an_import(exported, monkeypatch):
-    """As in a fresh interpreter: no student loader registered, the distill modules not imported."""
-    from cleanmap_train.scoring import Scorer, loaders, registered_model_types
+def test_scorer_registry_finds_the_student_through_its_entry_point(exported, monkeypatch):
+    """As in a fresh interpreter: no student loader loaded, the distill modules not imported; the
+    entry point of pyproject.toml names the loader."""
+    from cleanmap_train.config import ConfigError
+    from cleanmap_train.scoring import Scorer, load_scorer, loaders, registered_model_types
 
-    monkeypatch.delitem(loaders._LOADERS, "cleanmap_student")
+    monkeypatch.delitem(loaders._LOADERS, "cleanmap_student", raising=False)
     for name in [m for m in sys.modules if m.startswith("cleanmap_train.distill.scorer")]:
         monkeypatch.delitem(sys.modules, name)
-    assert "cleanmap_student" not in registered_model_types()
-    scorer = Scorer.from_pretrained(exported, device="cpu")
+    assert "cleanmap_student" in registered_model_types()  # declared, not yet imported
+    assert "cleanmap_train.distill.scorer" not in sys.modules
+    scorer = load_scorer(exported, device="cpu")
     assert type(scorer).__name__ == "StudentScorer" and len(scorer.config.factor_keys) == 5
-    assert "cleanmap_student" in registered_model_types()
+    assert loaders._LOADERS["cleanmap_student"] == sys.modules["cleanmap_train.distill.scorer"].StudentScorer.from_pretrained
+    # Scorer is the MLLM's: it returns only a Scorer and points elsewhere for a student
+    with pytest.raises(ConfigError, match=r"model_type 'cleanmap_student' is not an MLLM .*load_scorer"):
+        Scorer.from_pretrained(exported)

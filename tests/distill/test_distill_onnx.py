@@ -16,7 +16,7 @@ from cleanmap_train.distill import StudentScorer
 from cleanmap_train.distill.onnx_export import REAL_IMAGES, real_photos
 from cleanmap_train.distill.onnx_scorer import NumpyImageTransform, OnnxStudentScorer
 from cleanmap_train.distill.student import CleanMapStudent, load_student_architecture
-from cleanmap_train.scoring import Scorer
+from cleanmap_train.scoring import load_scorer
 from cleanmap_train.scoring.model_card import card_figures, last_eval_metrics
 
 pytestmark = pytest.mark.slow
@@ -76,7 +76,7 @@ def test_score_cli_rows_through_onnxruntime_match_pytorch(onnx_export, distill_r
         assert main(["score", "--model", str(model), "--images", str(synth_dir), "--out", str(out),
                      "--no-progress", "--device", "cpu"]) == 0
         rows[name] = [json.loads(line) for line in out.read_text().splitlines()]
-    assert type(Scorer.from_pretrained(onnx_export)).__name__ == "OnnxStudentScorer"
+    assert type(load_scorer(onnx_export)).__name__ == "OnnxStudentScorer"
     assert [r["id"] for r in rows["onnx"]] == [r["id"] for r in rows["torch"]] == list(datasets.load_from_disk(
         str(synth_dir))["id"])
     for a, b in zip(rows["onnx"], rows["torch"], strict=True):
