@@ -121,11 +121,11 @@ def _isolated(*args) -> dict:
 
 def agreement(teacher_rows: list[dict], rows: list[dict], keys: tuple[str, ...]) -> dict:
     """DPCS SRCC / MAE against the teacher, exact integer factor-score agreement, max |delta p|."""
-    from scipy import stats
+    from cleanmap_train.evaluation.metrics import srcc_or_none
 
     t = np.array([r["dpcs"] for r in teacher_rows])
     s = np.array([r["dpcs"] for r in rows])
-    srcc = float(stats.spearmanr(s, t).statistic) if np.ptp(t) > 0 and np.ptp(s) > 0 else None
+    srcc = srcc_or_none(s, t)
     exact = float(np.mean([[a["factors"][k] == b["factors"][k] for k in keys]
                            for a, b in zip(teacher_rows, rows, strict=True)]))
     dp = max(float(np.abs(np.asarray(a["distributions"][k]) - np.asarray(b["distributions"][k])).max())

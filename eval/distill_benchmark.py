@@ -131,15 +131,13 @@ def kl_rows(teacher_rows: list[dict], student_rows: list[dict], keys: tuple[str,
 
 
 def agreement(teacher_rows: list[dict], student_rows: list[dict], keys: tuple[str, ...]) -> dict:
-    from scipy import stats
+    from cleanmap_train.evaluation.metrics import plcc_or_none, srcc_or_none
 
     out = {}
     for score in ("dpcs", "gcs"):
         t = np.array([r[score] for r in teacher_rows])
         s = np.array([r[score] for r in student_rows])
-        both_vary = np.ptp(t) > 0 and np.ptp(s) > 0
-        out[score] = {"srcc": float(stats.spearmanr(s, t).statistic) if both_vary else None,
-                      "plcc": float(stats.pearsonr(s, t).statistic) if both_vary else None,
+        out[score] = {"srcc": srcc_or_none(s, t), "plcc": plcc_or_none(s, t),
                       "mae": float(np.abs(s - t).mean()), "mean_teacher": float(t.mean()), "mean_student": float(s.mean())}
     exact = np.mean([[tr["factors"][k] == sr["factors"][k] for k in keys]
                      for tr, sr in zip(teacher_rows, student_rows, strict=True)])
@@ -150,10 +148,10 @@ def agreement(teacher_rows: list[dict], student_rows: list[dict], keys: tuple[st
     for k in keys:
         t = np.array([np.dot(r["distributions"][k], answers) for r in teacher_rows])
         s = np.array([np.dot(r["distributions"][k], answers) for r in student_rows])
-        out["expected_score_srcc"][k] = float(stats.spearmanr(s, t).statistic) if np.ptp(t) and np.ptp(s) else None
+        out["expected_score_srcc"][k] = srcc_or_none(s, t)
     t = np.array([r["c_l"] for r in teacher_rows])
     s = np.array([r["c_l"] for r in student_rows])
-    out["c_l_srcc"] = float(stats.spearmanr(s, t).statistic) if np.ptp(t) and np.ptp(s) else None
+    out["c_l_srcc"] = srcc_or_none(s, t)
     out["teacher_c_l_range"] = [float(t.min()), float(t.max())]
     out.update(kl_rows(teacher_rows, student_rows, keys))
     return out

@@ -119,6 +119,14 @@ def plcc(pred, human) -> float:
     return float(stats.pearsonr(p, h).statistic)
 
 
+def plcc_or_none(pred, human) -> float | None:
+    """:func:`plcc`, or None where it is undefined (a constant side, fewer than 2 images)."""
+    try:
+        return plcc(pred, human)
+    except UndefinedMetric:
+        return None
+
+
 def krcc(pred, human) -> float:
     """Kendall rank correlation, tau-b (scipy.stats.kendalltau)."""
     p, h = _pair(pred, human)

@@ -105,3 +105,11 @@ def test_bootstrap_matches_scipy_loop_and_covers_estimate():
         assert (lo, hi) == pytest.approx((ref.low, ref.high), abs=1e-9)
         point = scalar(pred, human)
         assert lo < point < hi and hi - lo < 0.5
+
+
+def test_guarded_correlations_are_none_where_undefined():
+    assert M.srcc_or_none([1, 2, 3, 4], [1, 3, 2, 4]) == pytest.approx(0.8)
+    assert M.plcc_or_none([1, 2, 3], [2, 4, 6]) == pytest.approx(1.0)
+    assert M.plcc_or_none([1, 2, 3], [1, 3, 2]) == pytest.approx(0.5)
+    for fn in (M.srcc_or_none, M.plcc_or_none):
+        assert fn([5, 5, 5], [1, 2, 3]) is None and fn([1, 2, 3], [4, 4, 4]) is None and fn([1], [2]) is None
