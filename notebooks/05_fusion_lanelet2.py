@@ -21,7 +21,7 @@
 # into 50 m link areas; the priors are modified and the local maps are *simulated* from the true lanes
 # (data_cards/crowdsourcing_simulator.md). Not the paper's Daxing data. The fusion module takes
 # confidences as numbers; here they come from the simulator's idealised scorer, and `make demo` feeds it
-# the trained model's scores instead (`cleanmap_train.demo.ModelConfidence`).
+# the trained model's scores instead (`cleanmap_train.fusion.ModelConfidence`).
 
 # %% tags=["parameters"]
 N_LINK_AREAS = 6
