@@ -20,7 +20,7 @@
 
 kind: distill                      # the training loop builds a student + KD loss instead of the MLLM
 
-distill:
+distill:                           # the teacher, its cache and the loss (distill/config.py)
   teacher: runs/tiny_cpu/export    # exported scorer directory (cleanmap export); override on the command line
   kd_ratio: 0.9                    # loss = kd_ratio * T^2 * KL(teacher || student) + (1 - kd_ratio) * CE(labels)
   temperature: 2.0                 # T of the softened teacher and student distributions
@@ -29,13 +29,13 @@ distill:
   teacher_batch_size: null         # teacher images per forward while caching (null: its scoring config)
   teacher_dtype: auto              # dtype of the teacher while caching (auto: as exported)
 
-model:
+model:                             # the student: which architecture, how it starts
   architecture: student_resnet10t_half  # cleanmap_train/distill/configs/*.json (or a path): half-width resnet10t, 128 px
   init: random                     # the student's tower starts from random weights (nothing is downloaded)
   overrides: {}                    # student architecture keys, e.g. {vision: {image_size: 112}} for a 112 px teacher
   gradient_checkpointing: false    # timm set_grad_checkpointing on the tower (not needed at this size)
 
-data:
+data:                              # the dataset and the labels of the CE term
   path: null                       # datasets save_to_disk directory; give --data DIR
   tasks: [all, lane_clarity]       # labels that enter the CE term where the dataset has them (factor keys, lane_clarity)
   train_split: train               # split used when the directory holds a DatasetDict
@@ -46,7 +46,7 @@ data:
   max_train_rows: null             # use every training row
   num_workers: 0                   # DataLoader workers (decoding is cheap at 128 px)
 
-optim:
+optim:                             # AdamW and the learning-rate schedule
   lr: 2.0e-3                       # a small conv net from scratch takes a large LR
   weight_decay: 0.01               # not applied to biases and norm weights
   betas: [0.9, 0.999]              # AdamW betas
@@ -55,7 +55,7 @@ optim:
   warmup_ratio: 0.05               # linear warmup over 5% of all optimizer steps
   max_grad_norm: 1.0               # gradient clipping
 
-run:
+run:                               # length, batching, precision, logging, evaluation, checkpoints
   output_dir: runs/distill         # checkpoints, metrics.jsonl, teacher_cache.json, final/
   seed: 42                         # set before the student is created
   num_epochs: 30                   # the cached teacher makes every epoch cheap
@@ -71,7 +71,7 @@ run:
   progress_bar: true               # tqdm on the main process
   cpu_threads: null                # torch intra-op threads on a CPU (null: torch's default; 1 on shared cores)
 
-tracking:
+tracking:                          # experiment trackers (metrics.jsonl is always written)
   report_to: []                    # [wandb] or [tensorboard] to log there too (metrics.jsonl always)
   project: cleanmap                # wandb project / tensorboard run group
   run_name: distill_student        # wandb run name

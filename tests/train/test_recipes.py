@@ -12,15 +12,19 @@ import yaml
 from accelerate.commands.config.config_args import ClusterConfig
 
 from cleanmap_train.config import ConfigError
+from cleanmap_train.distill.student import load_student_architecture
 from cleanmap_train.model import load_architecture
 from cleanmap_train.train import expand_tasks, load_recipe
 from cleanmap_train.train.optim import build_scheduler, param_groups, warmup_steps
 from cleanmap_train.train.recipe import OptimSection
 
 RECIPES = Path(__file__).resolve().parents[2] / "recipes"
-#: the recipes of ``cleanmap train`` (other recipes in recipes/, e.g. distillation, belong to their commands)
-TRAIN_RECIPES = [RECIPES / "paper_eva_g_llama2_7b_lora.yaml", RECIPES / "tiny_cpu.yaml"]
-ACCELERATE = sorted((RECIPES / "accelerate").glob("*.yaml"))
+#: every recipe of ``cleanmap train``, whatever its kind (recipes/*.yaml)
+TRAIN_RECIPES = sorted(RECIPES.glob("*.yaml"))
+#: every accelerate config (recipes/accelerate/), whatever its extension
+ACCELERATE = sorted(p for p in (RECIPES / "accelerate").iterdir() if p.is_file())
+#: kind -> (architecture loader, the model_type its architectures build)
+ARCHITECTURES = {"mllm": (load_architecture, "cleanmap_mllm"), "distill": (load_student_architecture, "cleanmap_student")}
 
 
 def _check_documented(path: Path, command: str) -> None:
@@ -35,8 +39,10 @@ def _check_documented(path: Path, command: str) -> None:
 
 
 def test_recipe_files_exist():
-    assert all(p.is_file() for p in TRAIN_RECIPES)
+    assert {p.name for p in TRAIN_RECIPES} >= {"paper_eva_g_llama2_7b_lora.yaml", "tiny_cpu.yaml",
+                                              "tiny_cpu_adverse.yaml", "distill_student.yaml"}
     assert {p.name for p in ACCELERATE} >= {"single_gpu.yaml", "ddp_8gpu.yaml", "deepspeed_zero2.yaml", "fsdp.yaml"}
+    assert [p.name for p in (RECIPES / "accelerate").iterdir() if p.suffix != ".yaml"] == []
 
 
 @pytest.mark.parametrize("path", TRAIN_RECIPES, ids=lambda p: p.name)
@@ -44,8 +50,16 @@ def test_training_recipe_loads_strictly(path):
     recipe = load_recipe(path)
     _check_documented(path, "cleanmap_train.train" if "paper" in path.name else "cleanmap train")
     expand_tasks(recipe.data.tasks)
-    cfg = load_architecture(recipe.model.architecture, recipe.model.overrides)
-    assert cfg.model_type == "cleanmap_mllm"
+    load, model_type = ARCHITECTURES[recipe.kind]
+    assert load(recipe.model.architecture, recipe.model.overrides).model_type == model_type
+    assert load_recipe(path, [f"run.output_dir={path.stem}"]).run.output_dir == path.stem  # overrides apply
+
+
+def test_distill_recipe_has_its_section():
+    r = load_recipe(RECIPES / "distill_student.yaml")
+    assert r.kind == "distill" and type(r).__name__ == "DistillRecipe"
+    assert (r.distill.teacher, r.distill.kd_ratio, r.distill.temperature) == ("runs/tiny_cpu/export", 0.9, 2.0)
+    assert r.pretrain.steps == 0
 
 
 def test_paper_recipe_has_the_papers_settings():
