@@ -43,7 +43,9 @@ def test_student_moves_toward_the_teacher(distill_run):
     # 30 train + 10 held-out images, each run through the teacher once (6 steps = 2 epochs)
     assert (info["train"]["computed"], info["eval"]["computed"]) == (30, 10)
     summary = json.loads((distill_run / "train_summary.json").read_text())
-    assert summary["steps"] == 6 and summary["samples_per_second"] > 0
+    assert summary["steps"] == 6 and (summary["train_examples"], summary["eval_examples"]) == (30, 10)
+    # 3 full batches of 10 per epoch: 60 samples in 6 steps, over the same training seconds
+    assert summary["samples_per_second"] == pytest.approx(10 * summary["steps_per_second"], rel=1e-9)
 
 
 @pytest.mark.slow

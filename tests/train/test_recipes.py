@@ -77,8 +77,8 @@ def test_tiny_recipe_trains_what_is_random():
     r = load_recipe(RECIPES / "tiny_cpu.yaml")
     cfg = load_architecture(r.model.architecture, r.model.overrides)
     # the random tower learns in the pretrain stage, then stays fixed under the prompt fine-tuning
-    assert cfg.vision.frozen and r.pretrain.steps > 0 and cfg.lora.modules_to_save == ["embed_tokens", "lm_head"]
-    assert r.model.init == "random" and r.run.max_steps is not None
+    assert cfg.vision.frozen and r.pretrain.steps == 1200 and cfg.lora.modules_to_save == ["embed_tokens", "lm_head"]
+    assert r.model.init == "random" and r.run.max_steps == 800
     assert r.data.lane_clarity_target == "graded"
 
 

@@ -31,7 +31,8 @@ def test_loss_falls_trainable_set_and_frozen_tower(tmp_path, dataset_dir, tiny_r
     assert log[-1]["lr"] == pytest.approx(0.0, abs=1e-12)  # cosine reaches 0 at the last step
     assert max(r["lr"] for r in log) <= 3e-3
     assert {"eval_loss", "eval_mae", "eval_lane_clarity_acc"} <= set(log[-1])
-    assert 0.0 <= log[-1]["eval_mae"] <= 10.0
+    # visibility is the one factor task: the MAE over every labelled pair is its MAE
+    assert log[-1]["eval_mae"] == pytest.approx(log[-1]["eval_mae/visibility"])
     # the reference error of answering the median held-out label, from the held-out labels alone
     _, held_out = training_sets(recipe.data, result_transform(recipe))
     labels = np.array([float(ex.answer) for ex in held_out.examples if ex.task == "visibility"])
@@ -48,7 +49,9 @@ def test_loss_falls_trainable_set_and_frozen_tower(tmp_path, dataset_dir, tiny_r
     assert names and all(n.startswith("projector.") or ".lora_" in n for n in names)
     assert not torch.equal(fresh.projector.proj.weight, final.projector.proj.weight)
     summary = json.loads((tmp_path / "run" / "train_summary.json").read_text())
-    assert summary["steps"] == 30 and summary["samples_per_second"] > 0
+    assert summary["steps"] == 30 and summary["train_examples"] == 64  # 32 training rows x 2 tasks
+    # every step a full batch of 8: 240 samples in 30 steps, both over the same training seconds
+    assert summary["samples_per_second"] == pytest.approx(8 * summary["steps_per_second"], rel=1e-9)
 
 
 def result_transform(recipe):
