@@ -2,7 +2,11 @@
 
 Each command lives in its own module with a ``register(subparsers)`` function that adds its
 parser (and sub-commands) and sets ``func`` (a callable taking the parsed namespace and returning
-an exit status). Usage errors exit with status 2 and a one-line message naming the bad argument.
+an exit status). Usage errors exit with status 2 and a one-line message naming the bad argument:
+a :class:`UsageError` (bad input the command found) or a
+:class:`cleanmap_train.config.ConfigError` (a recipe, config file or model directory config that
+is wrong, the message naming the file and the key). Every other exception is no usage error and
+propagates with its traceback, however deep in training or model loading it was raised.
 
 Only the module of the command being run is imported and registered; the other commands appear
 by name and help line alone. So ``cleanmap --help`` and ``cleanmap confidence ...`` never import
@@ -14,6 +18,8 @@ from __future__ import annotations
 import argparse
 import importlib
 import sys
+
+from ..config import ConfigError
 
 #: Command -> (module of :mod:`cleanmap_train.cli` that registers it, its line in ``cleanmap
 #: --help``), in help order. The line is the ``help=`` the module gives its parser.
@@ -61,7 +67,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser(command_named(argv)).parse_args(argv)
     try:
         return int(args.func(args) or 0)
-    except UsageError as e:
+    except (UsageError, ConfigError) as e:
         print(f"cleanmap {args.command}: error: {e}", file=sys.stderr)
         return 2
 

@@ -18,33 +18,27 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from ..factors import FACTOR_SETS
+from .flags import add_config_flags, config_flag_values
+
+#: The ScoringConfig fields offered as flags (help, choices and type come from the dataclass).
+SCORING_FLAGS = ("factors_set", "batch_size", "variant", "visibility_route", "lane_clarity_logit", "dtype", "device")
 
 
 def register(sub) -> None:
-    from ..confidence import VARIANTS
-    from ..scoring.settings import DTYPES, LANE_CLARITY_LOGITS, VISIBILITY_ROUTES
+    from ..scoring.settings import ScoringConfig
 
     p = sub.add_parser(
         "score", help="score images for lane-visibility confidence",
         description="Score every image of PATH with a model directory; one JSONL (or Parquet) row per "
                     "image. Re-running with the same --out resumes and skips ids already written; "
-                    "a second run on the same --out while one is writing it stops at once.")
+                    "a second run on the same --out while one is writing it stops at once. "
+                    "A scoring option left out keeps the model directory's scoring_config.json "
+                    "(else the paper's defaults).")
     p.add_argument("--model", type=Path, help="model directory (an export or a checkpoint's model/); required")
     p.add_argument("--images", type=Path,
                    help="image folder (recursive), text file list, or a datasets save_to_disk folder; required")
     p.add_argument("--out", type=Path, required=True, help="output file: JSONL, or Parquet if it ends in .parquet")
-    p.add_argument("--factors-set", choices=tuple(FACTOR_SETS), default=None,
-                   help="factor subset to score (default: the model's scoring_config.json, else all)")
-    p.add_argument("--batch-size", type=int, default=None, help="images per forward pass")
-    p.add_argument("--variant", choices=VARIANTS, default=None,
-                   help="paper: DPCS/GCS as published; clamped: max(0, S_L - P) (ours)")
-    p.add_argument("--visibility-route", choices=VISIBILITY_ROUTES, default=None,
-                   help="c_l: S_L = round(10 C_L) (paper); distribution: round(E) of the visibility prompt")
-    p.add_argument("--lane-clarity-logit", choices=LANE_CLARITY_LOGITS, default=None,
-                   help="raw: C_L = sigmoid(logit 'clear') (paper); log_odds: sigmoid(logit 'clear' - logit 'unclear') (ours)")
-    p.add_argument("--dtype", choices=DTYPES, default=None, help="compute dtype (auto keeps the model's)")
-    p.add_argument("--device", default=None, help="auto, cpu, cuda or cuda:N (default: this process's device)")
+    add_config_flags(p.add_argument_group("scoring options (ScoringConfig)"), ScoringConfig, SCORING_FLAGS)
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--repair-output", action="store_true",
                    help="only rewrite --out with one row per id (the first kept) and merge its shard "
@@ -55,7 +49,7 @@ def register(sub) -> None:
 def run(args) -> int:
     from ..config import ConfigError
     from ..locks import OutputRefused, check_unlocked
-    from ..scoring import Scorer, ScoringConfig, score_dataset
+    from ..scoring import ScoringConfig, load_scorer, score_dataset
     from ..scoring.inputs import InputError, open_inputs
     from ..scoring.runner import process_state
     from ..scoring.writer import OutputError
@@ -72,10 +66,7 @@ def run(args) -> int:
     if not (args.model / "config.json").is_file():
         raise UsageError(f"--model {args.model}: not a model directory (no config.json)")
     try:
-        config = ScoringConfig.for_directory(
-            args.model, factors_set=args.factors_set, batch_size=args.batch_size, variant=args.variant,
-            visibility_route=args.visibility_route, lane_clarity_logit=args.lane_clarity_logit,
-            dtype=args.dtype, device=args.device)
+        config = ScoringConfig.for_directory(args.model, **config_flag_values(args, SCORING_FLAGS))
     except ConfigError as e:
         raise UsageError(str(e)) from None
     try:
@@ -90,9 +81,9 @@ def run(args) -> int:
             return 2
         raise UsageError(str(e)) from None
     device = str(state.device) if config.device == "auto" else config.device
-    try:
-        scorer = Scorer.from_pretrained(args.model, config=config, device=device)
-    except (FileNotFoundError, ValueError) as e:
+    try:  # a config error (e.g. a model_type nothing registers) is the user's; any other error is a bug
+        scorer = load_scorer(args.model, config=config, device=device)
+    except ConfigError as e:
         raise UsageError(f"--model {args.model}: {e}") from None
     try:
         summary = score_dataset(scorer, inputs, args.out, progress=not args.no_progress, state=state)

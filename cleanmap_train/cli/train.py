@@ -11,7 +11,6 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-from ..config import ConfigError
 from . import UsageError
 
 
@@ -35,14 +34,12 @@ def register(sub) -> None:
 def run_train(args) -> int:
     from ..locks import OutputRefused, locked_output
     from ..train import load_recipe, train
+    from ..train.checkpoint import resolve_resume
 
     for item in args.overrides:
         if "=" not in item:
             raise UsageError(f"override {item!r}: expected dotted.key=value")
-    try:
-        recipe = load_recipe(args.config, args.overrides)
-    except ConfigError as e:
-        raise UsageError(str(e)) from None
+    recipe = load_recipe(args.config, args.overrides)  # a ConfigError is a usage error (cli.main)
     if args.data is not None:
         recipe.data.path = str(args.data)
     if args.output_dir is not None:
@@ -53,7 +50,15 @@ def run_train(args) -> int:
         recipe.run.max_steps = args.max_steps
     if args.overwrite and args.resume is not None:
         raise UsageError("--resume continues the run in the output directory and --overwrite deletes it; give one")
+    if recipe.data.path is None:
+        raise UsageError("data.path is not set: give --data DIR (a datasets save_to_disk directory)")
+    if not Path(recipe.data.path).exists():
+        raise UsageError(f"data {recipe.data.path}: no such dataset directory")
     out = Path(recipe.run.output_dir)
+    try:  # before the lock and any work: a --resume without a checkpoint is the user's error
+        resolve_resume(args.resume, out)
+    except FileNotFoundError as e:
+        raise UsageError(str(e)) from None
     try:
         with locked_output(out, is_main=_is_main_process(),
                            prepare=lambda: _claim_output_dir(out, args.resume is not None, args.overwrite)):
@@ -62,8 +67,8 @@ def run_train(args) -> int:
         if not _is_main_process():  # the main process says why
             return 2
         raise UsageError(str(e)) from None
-    except (ConfigError, FileNotFoundError, ValueError) as e:
-        raise UsageError(str(e)) from None
+    # anything else raised in training (a ValueError deep in a model, a bad dataset) is no usage
+    # error: it propagates with its traceback; a ConfigError (e.g. a wrong distill.teacher) exits 2
     s = result.summary
     print(f"trained {result.global_step}/{result.total_steps} steps on {recipe.data.path}: "
           f"{s['steps_per_second']:.2f} steps/s, {s['samples_per_second']:.1f} samples/s, "

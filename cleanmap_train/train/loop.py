@@ -6,8 +6,9 @@ and their loader, AdamW with a warmup + cosine schedule over all steps, then run
 ``metrics.jsonl`` and the trackers, periodic held-out evaluation, atomic checkpoints and resume
 (same data order, same LR schedule, same RNG). It ends by writing ``OUTPUT_DIR/final/``, a
 ``CleanMapModel.save_pretrained`` directory that ``cleanmap score --model`` opens.
-A ``kind: distill`` recipe gets its model (a student), datasets and held-out evaluation from
-:func:`cleanmap_train.distill.training.build_distill_parts`; the loop itself is the same.
+A recipe of another training kind (e.g. ``kind: distill``, a student) gets its model, datasets
+and held-out evaluation from that kind's ``build_parts`` in the registry (:mod:`.kinds`); the
+loop itself is the same.
 """
 
 from __future__ import annotations
@@ -30,6 +31,7 @@ from ..config import save_yaml, to_dict
 from ..model import CleanMapModel, load_architecture
 from .checkpoint import TrainerState, commit_checkpoint, make_state_hooks, resolve_resume, rotate_checkpoints
 from .evaluation import evaluate
+from .kinds import MLLM_KIND, get_kind
 from .optim import build_optimizer, build_scheduler
 from .pretrain import run_stage
 from .recipe import TrainRecipe, expand_tasks
@@ -105,10 +107,8 @@ class _Run:
         set_seed(run.seed)  # before the model: tower, LLM and LoRA init are all seeded
         self._evaluate_fn = None
         self.pretrain_summary = None
-        if recipe.kind == "distill":  # a student learns an exported scorer (cleanmap_train.distill)
-            from ..distill.training import build_distill_parts
-
-            parts = build_distill_parts(recipe, self.accelerator)
+        if recipe.kind != MLLM_KIND:  # a registered kind builds its parts, e.g. distill: a student
+            parts = get_kind(recipe.kind).build_parts(recipe, self.accelerator)
             model, self._evaluate_fn = parts.model, parts.evaluate
             self.train_set, self.eval_set = parts.train_set, parts.eval_set
             self._make_loader(parts.collate_fn)

@@ -1,0 +1,49 @@
+"""Command-line flags generated from a config dataclass (:mod:`cleanmap_train.config_fields`).
+
+A flag ``--field-name`` per chosen field: its help is the field's ``metadata["help"]``, its
+choices the field's ``Literal`` values (or ``metadata["choices"]``), its type the field's scalar
+type, and its default ``None``, so a flag left out keeps the stored value (e.g. a model
+directory's ``scoring_config.json``). Run options that are no config field (``--images``,
+``--out``, ...) stay hand-written beside them. Importing this module imports no torch.
+"""
+
+from __future__ import annotations
+
+import argparse
+import types
+import typing
+
+from ..config_fields import field_choices, field_help, type_hints
+
+_SCALARS = (int, float, str)
+
+
+def _flag_type(cls: type, name: str, choices: tuple | None):
+    """``int`` / ``float`` / ``str`` for a scalar (or Optional scalar) field, ``str`` for one with choices."""
+    tp = type_hints(cls)[name]
+    if typing.get_origin(tp) in (typing.Union, types.UnionType):
+        args = [a for a in typing.get_args(tp) if a is not type(None)]
+        tp = args[0] if len(args) == 1 else tp
+    if tp in _SCALARS:
+        return tp
+    if choices is not None:
+        return type(choices[0])
+    raise TypeError(f"{cls.__name__}.{name}: no command-line type for {tp!r}; leave it to the config file")
+
+
+def flag_name(name: str) -> str:
+    return "--" + name.replace("_", "-")
+
+
+def add_config_flags(parser: argparse.ArgumentParser | argparse._ArgumentGroup, cls: type,
+                     names: tuple[str, ...]) -> None:
+    """Add ``--<name>`` for each field ``names`` of dataclass ``cls`` (default ``None``: not given)."""
+    for name in names:
+        choices = field_choices(cls, name)
+        parser.add_argument(flag_name(name), dest=name, type=_flag_type(cls, name, choices), choices=choices,
+                            default=None, help=field_help(cls, name))
+
+
+def config_flag_values(args: argparse.Namespace, names: tuple[str, ...]) -> dict:
+    """``{field: value}`` of the flags ``names`` as parsed (``None`` where not given)."""
+    return {name: getattr(args, name) for name in names}

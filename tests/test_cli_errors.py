@@ -1,0 +1,113 @@
+"""Which errors ``cleanmap`` reports as usage errors (one line, exit 2) and which propagate.
+
+A :class:`~cleanmap_train.config.ConfigError` (a wrong recipe, config file or model directory
+config) and the CLI's own ``UsageError`` are usage errors; any other exception raised in training
+or model loading (a ``ValueError`` deep in a model) is a bug and keeps its traceback.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from PIL import Image
+
+import cleanmap_train.train as train_package
+from cleanmap_train.cli import main
+from cleanmap_train.config import ConfigError
+from cleanmap_train.scoring import loaders
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY = ROOT / "recipes" / "tiny_cpu.yaml"
+
+
+@pytest.fixture
+def data_dir(tmp_path):
+    """A directory the CLI accepts as ``--data`` (training itself is replaced in these tests)."""
+    d = tmp_path / "data"
+    d.mkdir()
+    return d
+
+
+def _train(tmp_path, data_dir) -> int:
+    return main(["train", "--config", str(TINY), "--data", str(data_dir), "--output-dir", str(tmp_path / "run")])
+
+
+def test_train_config_error_in_training_is_one_line_exit_2(tmp_path, data_dir, monkeypatch, capsys):
+    def config_error(recipe, resume=None):
+        raise ConfigError("distill.teacher /nowhere: not an exported model directory (no config.json)")
+
+    monkeypatch.setattr(train_package, "train", config_error)
+    assert _train(tmp_path, data_dir) == 2
+    assert capsys.readouterr().err == ("cleanmap train: error: distill.teacher /nowhere: not an exported model "
+                                       "directory (no config.json)\n")
+
+
+@pytest.mark.parametrize("error", [ValueError, FileNotFoundError, RuntimeError])
+def test_train_internal_error_propagates(tmp_path, data_dir, monkeypatch, capsys, error):
+    def internal(recipe, resume=None):
+        raise error("mat1 and mat2 shapes cannot be multiplied (4x8 and 16x2)")
+
+    monkeypatch.setattr(train_package, "train", internal)
+    with pytest.raises(error, match="shapes cannot be multiplied"):
+        _train(tmp_path, data_dir)
+    assert "usage" not in capsys.readouterr().err
+
+
+def test_train_recipe_error_is_one_line_exit_2(tmp_path, data_dir, capsys):
+    assert main(["train", "--config", str(TINY), "--data", str(data_dir), "optim.lr=-1.0"]) == 2
+    assert capsys.readouterr().err == f"cleanmap train: error: {TINY}: optim: optim.lr must be > 0, got -1.0\n"
+
+
+def test_internal_error_prints_a_traceback_from_the_command_line(tmp_path):
+    """The real command: a ValueError that is no config error ends with a traceback, not exit 2."""
+    model = tmp_path / "model"
+    model.mkdir()
+    (model / "config.json").write_text(json.dumps({"model_type": "cleanmap_mllm"}))  # no weights: fails deep
+    images = tmp_path / "images"
+    images.mkdir()
+    Image.new("RGB", (8, 8)).save(images / "a.png")
+    r = subprocess.run([sys.executable, "-m", "cleanmap_train", "score", "--model", str(model), "--images",
+                        str(images), "--out", str(tmp_path / "o.jsonl"), "--device", "cpu", "--no-progress"],
+                       capture_output=True, text=True, timeout=300, cwd=ROOT)
+    assert r.returncode == 1, r.stderr
+    assert "Traceback (most recent call last)" in r.stderr and "usage error" not in r.stderr
+
+
+@pytest.fixture
+def score_args(tmp_path):
+    """``cleanmap score`` arguments over a one-image folder and a model directory of type ``test_type``."""
+    model = tmp_path / "model"
+    model.mkdir()
+    (model / "config.json").write_text(json.dumps({"model_type": "test_type"}))
+    images = tmp_path / "images"
+    images.mkdir()
+    Image.new("RGB", (8, 8)).save(images / "a.png")
+    return ["score", "--model", str(model), "--images", str(images), "--out", str(tmp_path / "o.jsonl"),
+            "--device", "cpu", "--no-progress"]
+
+
+def test_score_unknown_model_type_is_one_line_exit_2(score_args, capsys):
+    assert main(score_args) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith(f"cleanmap score: error: --model {score_args[2]}: ")
+    assert "no scorer registered for model_type 'test_type'" in err
+
+
+def test_score_config_error_of_the_loader_is_exit_2_and_any_other_propagates(score_args, monkeypatch, capsys):
+    def config_error(directory, config, device):
+        raise ConfigError(f"{directory}/config.json: hidden_size: expected an integer")
+
+    monkeypatch.setitem(loaders._LOADERS, "test_type", config_error)
+    assert main(score_args) == 2
+    assert "hidden_size: expected an integer" in capsys.readouterr().err
+
+    def internal(directory, config, device):
+        raise ValueError("size mismatch for projector.proj.weight")
+
+    monkeypatch.setitem(loaders._LOADERS, "test_type", internal)
+    with pytest.raises(ValueError, match="size mismatch"):
+        main(score_args)
