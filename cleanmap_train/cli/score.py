@@ -48,10 +48,10 @@ def register(sub) -> None:
 
 def run(args) -> int:
     from ..config import ConfigError
+    from ..distributed import process_state
     from ..locks import OutputRefused, check_unlocked
     from ..scoring import ScoringConfig, load_scorer, score_dataset
     from ..scoring.inputs import InputError, open_inputs
-    from ..scoring.runner import process_state
     from ..scoring.writer import OutputError
     from . import UsageError
 

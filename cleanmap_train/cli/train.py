@@ -8,7 +8,6 @@ only with ``--resume`` (continue that run) or ``--overwrite`` (delete it first, 
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 from . import UsageError
@@ -69,6 +68,8 @@ def run_train(args) -> int:
         raise UsageError(str(e)) from None
     # anything else raised in training (a ValueError deep in a model, a bad dataset) is no usage
     # error: it propagates with its traceback; a ConfigError (e.g. a wrong distill.teacher) exits 2
+    if not _is_main_process():  # one report per run, from the main process
+        return 0
     s = result.summary
     print(f"trained {result.global_step}/{result.total_steps} steps on {recipe.data.path}: "
           f"{s['steps_per_second']:.2f} steps/s, {s['samples_per_second']:.1f} samples/s, "
@@ -82,15 +83,10 @@ def run_train(args) -> int:
 
 
 def _is_main_process() -> bool:
-    """True on the main process. Started by a launcher (``WORLD_SIZE`` > 1), the processes join
-    their group here, as the training loop's ``Accelerator`` would, so that the lock's outcome
-    reaches all of them before any writes."""
-    if int(os.environ.get("WORLD_SIZE", "1") or 1) == 1:
-        return True
-    from accelerate import PartialState
-    from accelerate.utils import parse_flag_from_env
+    """True on the main process (see :func:`cleanmap_train.distributed.is_main_process`)."""
+    from ..distributed import is_main_process
 
-    return PartialState(cpu=parse_flag_from_env("ACCELERATE_USE_CPU")).is_main_process
+    return is_main_process()
 
 
 def _claim_output_dir(out: Path, resume: bool, overwrite: bool) -> None:

@@ -17,12 +17,12 @@ On top of :mod:`.inputs` and :mod:`.writer`:
 
 from __future__ import annotations
 
-import os
 from dataclasses import dataclass
 from pathlib import Path
 
 from tqdm.auto import tqdm
 
+from ..distributed import check_coordinated, process_state
 from ..locks import locked_output
 from .inputs import UnreadableImage, open_inputs
 from .writer import JournalWriter, OutputError, journal_path, merge_shards, scan_output_ids
@@ -47,29 +47,6 @@ class ScoreSummary:
         return dict(self.__dict__)
 
 
-def process_state(device: str = "auto"):
-    """accelerate's ``PartialState`` for scoring on ``device``.
-
-    On a machine without CUDA (or ``device="cpu"``) it is built with ``cpu=True``, which is what
-    lets CPU processes started by ``torchrun`` find each other over gloo (on GPUs, processes from
-    ``accelerate launch`` / ``torchrun`` use NCCL as usual).
-    """
-    import torch
-    from accelerate import PartialState
-
-    cpu = device == "cpu" or (device == "auto" and not torch.cuda.is_available())
-    return PartialState(cpu=cpu)
-
-
-def _check_coordinated(state) -> None:
-    """Refuse to run when a launcher started several processes that do not see each other: they
-    would all score every image into the same file."""
-    world = int(os.environ.get("WORLD_SIZE", "1") or 1)
-    if world > 1 and state.num_processes != world:
-        raise RuntimeError(f"WORLD_SIZE is {world} but this process sees {state.num_processes} process(es); "
-                           "start the processes with accelerate launch / torchrun so that they coordinate")
-
-
 def score_dataset(scorer, source, out_file: str | Path, *, progress: bool = True, state=None) -> ScoreSummary:
     """Score the images of ``source`` into ``out_file`` (JSONL, or Parquet if it ends in .parquet).
 
@@ -89,7 +66,7 @@ def score_dataset(scorer, source, out_file: str | Path, *, progress: bool = True
     inputs = open_inputs(source)
     out = Path(out_file)
     state = state or process_state(str(getattr(scorer, "device", "auto")))
-    _check_coordinated(state)
+    check_coordinated(state)
     with locked_output(out, is_main=state.is_main_process):
         found = scan_output_ids(out)
         wanted = tuple(sorted(scorer.config.factor_keys))

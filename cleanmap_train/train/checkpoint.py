@@ -93,7 +93,10 @@ def make_state_hooks(accelerator):
             path = Path(input_dir) / name
             if not path.is_file():
                 raise FileNotFoundError(f"{path}: checkpoint weights are missing")
-            state = load_file(str(path), device=str(accelerator.device))
+            # safetensors names a device by type and index only when the index means something:
+            # a CPU process of a multi-process run is on "cpu:0", which it refuses
+            device = accelerator.device
+            state = load_file(str(path), device="cpu" if device.type == "cpu" else str(device))
             result = model.load_state_dict(state, strict=False)
             frozen = frozen_parameter_names(model)
             missing = [k for k in result.missing_keys if k not in frozen]

@@ -28,6 +28,7 @@ from accelerate.utils import DistributedType, ProjectConfiguration, set_seed
 from tqdm.auto import tqdm
 
 from ..config import save_yaml, to_dict
+from ..distributed import uses_cpu
 from ..model import CleanMapModel, load_architecture
 from .checkpoint import TrainerState, commit_checkpoint, make_state_hooks, resolve_resume, rotate_checkpoints
 from .evaluation import evaluate
@@ -99,6 +100,9 @@ class _Run:
         if run.cpu_threads is not None:
             torch.set_num_threads(run.cpu_threads)
         self.accelerator = Accelerator(
+            # cpu=True on a machine without CUDA: what lets CPU processes started by a launcher
+            # (accelerate launch --multi_gpu, torchrun) find each other over gloo
+            cpu=uses_cpu(),
             gradient_accumulation_steps=run.gradient_accumulation_steps,
             mixed_precision=resolve_mixed_precision(run.mixed_precision),
             log_with=list(recipe.tracking.report_to) or None,

@@ -229,8 +229,13 @@ def run_stage(out: Path, model, dataset: datasets.Dataset, tasks: tuple[str, ...
     """The stage of a run: load it from ``out`` if it was done, else train and save it.
 
     Under several processes the main process trains and saves; the others wait and load it.
+    Every process looks for a finished stage between two barriers, so all of them see the same
+    directory and take the same branch (a process that starts late must not find the stage the
+    main one has just written, skip the barrier the main one waits at, and hang the run).
     """
+    accelerator.wait_for_everyone()
     summary = load_stage(out, model, section, seed)
+    accelerator.wait_for_everyone()
     if summary is not None:
         return dict(summary, loaded=True)
     if accelerator.is_main_process:
