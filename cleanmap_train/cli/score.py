@@ -39,6 +39,9 @@ def register(sub) -> None:
                    help="image folder (recursive), text file list, or a datasets save_to_disk folder; required")
     p.add_argument("--out", type=Path, required=True, help="output file: JSONL, or Parquet if it ends in .parquet")
     add_config_flags(p.add_argument_group("scoring options (ScoringConfig)"), ScoringConfig, SCORING_FLAGS)
+    p.add_argument("--num-workers", type=int, default=0, metavar="N",
+                   help="DataLoader worker processes that decode and transform images beside the forward "
+                        "passes (per process of a multi-process run; default 0: decode in the scoring process)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--repair-output", action="store_true",
                    help="only rewrite --out with one row per id (the first kept) and merge its shard "
@@ -63,6 +66,8 @@ def run(args) -> int:
                          "(only --repair-output goes without them)")
     if args.batch_size is not None and args.batch_size < 1:
         raise UsageError(f"--batch-size must be >= 1, got {args.batch_size}")
+    if args.num_workers < 0:
+        raise UsageError(f"--num-workers must be >= 0, got {args.num_workers}")
     if not (args.model / "config.json").is_file():
         raise UsageError(f"--model {args.model}: not a model directory (no config.json)")
     try:
@@ -86,7 +91,8 @@ def run(args) -> int:
     except ConfigError as e:
         raise UsageError(f"--model {args.model}: {e}") from None
     try:
-        summary = score_dataset(scorer, inputs, args.out, progress=not args.no_progress, state=state)
+        summary = score_dataset(scorer, inputs, args.out, progress=not args.no_progress, state=state,
+                                num_workers=args.num_workers)
     except (InputError, OutputError) as e:
         raise UsageError(str(e)) from None
     except OutputRefused as e:

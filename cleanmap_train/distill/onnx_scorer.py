@@ -107,6 +107,11 @@ class OnnxStudentScorer:
         self.transform = NumpyImageTransform(data["preprocess"], str(path))
         self.device = self.session.get_providers()[0]
 
+    @property
+    def image_transform(self) -> NumpyImageTransform:
+        """PIL image -> float32 (3, S, S) (picklable: the score runner's DataLoader workers apply it)."""
+        return self.transform
+
     def pixel_values(self, images: list) -> np.ndarray:
         """PIL images -> (B, 3, S, S) float32."""
         return np.stack([self.transform(im) for im in images])
@@ -122,12 +127,21 @@ class OnnxStudentScorer:
         probs, c_l = self.stored_distributions(pixel_values)
         return answer_probs_from_stored(probs, self.head_keys, self.config.factor_keys), c_l
 
+    def score_pixel_values(self, pixel_values) -> list[dict]:
+        """Rows (without ``id``) for a (B, 3, S, S) batch (numpy, or a CPU tensor from the score
+        runner's DataLoader), in batches of ``config.batch_size``."""
+        x = np.asarray(pixel_values, dtype=np.float32)
+        rows = []
+        for start in range(0, x.shape[0], self.config.batch_size):
+            probs, c_l = self.distributions(x[start:start + self.config.batch_size])
+            rows.extend(score_rows(probs, c_l, self.config))
+        return rows
+
     def score_images(self, images: list) -> list[dict]:
         """Rows (without ``id``) for PIL images, in batches of ``config.batch_size``."""
         rows = []
         for start in range(0, len(images), self.config.batch_size):
-            probs, c_l = self.distributions(self.pixel_values(images[start:start + self.config.batch_size]))
-            rows.extend(score_rows(probs, c_l, self.config))
+            rows.extend(self.score_pixel_values(self.pixel_values(images[start:start + self.config.batch_size])))
         return rows
 
 

@@ -60,9 +60,16 @@ class BaseScorer(ABC):
     def distributions(self, pixel_values: torch.Tensor) -> tuple[dict[str, np.ndarray], np.ndarray]:
         """``({factor key: (B, 11) P(answer = i)}, (B,) C_L)`` as float64 numpy arrays."""
 
+    @property
+    def image_transform(self):
+        """PIL image -> (3, S, S) float tensor on the CPU: the model's own transform, a picklable
+        object that the score runner's DataLoader workers apply (:mod:`.runner`)."""
+        return self.model.image_transform
+
     def score_pixel_values(self, pixel_values: torch.Tensor) -> list[dict]:
         """Rows (without ``id``) for a (B, 3, S, S) batch, in batches of ``config.batch_size``."""
         rows = []
+        pixel_values = pixel_values.to(self.device, non_blocking=pixel_values.is_pinned())
         for start in range(0, pixel_values.shape[0], self.config.batch_size):
             probs, c_l = self.distributions(pixel_values[start:start + self.config.batch_size])
             rows.extend(score_rows(probs, c_l, self.config))
@@ -77,4 +84,4 @@ class BaseScorer(ABC):
 
     def pixel_values(self, images: list) -> torch.Tensor:
         """PIL images -> (B, 3, S, S) on the scorer's device (the model's own transform)."""
-        return torch.stack([self.model.image_transform(im) for im in images]).to(self.device)
+        return torch.stack([self.image_transform(im) for im in images]).to(self.device)

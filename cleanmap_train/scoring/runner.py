@@ -12,7 +12,9 @@ On top of :mod:`.inputs` and :mod:`.writer`:
   goes on;
 * started as n processes (``accelerate launch`` on GPUs, ``torchrun`` on CPUs), process i scores
   every n-th image into its own shard journal; the main process merges the shards into
-  ``out_file`` at the end.
+  ``out_file`` at the end;
+* images are decoded and put through the model's transform in DataLoader workers
+  (``num_workers``), so the forward passes do not wait for JPEG decoding.
 """
 
 from __future__ import annotations
@@ -20,6 +22,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
+import torch
 from tqdm.auto import tqdm
 
 from ..distributed import check_coordinated, process_state
@@ -47,7 +51,8 @@ class ScoreSummary:
         return dict(self.__dict__)
 
 
-def score_dataset(scorer, source, out_file: str | Path, *, progress: bool = True, state=None) -> ScoreSummary:
+def score_dataset(scorer, source, out_file: str | Path, *, progress: bool = True, state=None,
+                  num_workers: int = 0) -> ScoreSummary:
     """Score the images of ``source`` into ``out_file`` (JSONL, or Parquet if it ends in .parquet).
 
     Args:
@@ -57,6 +62,8 @@ def score_dataset(scorer, source, out_file: str | Path, *, progress: bool = True
         out_file: the output; rows already in it (or in its shards) are kept and skipped.
         progress: show a progress bar (main process only).
         state: an ``accelerate.PartialState`` (default: the current one).
+        num_workers: DataLoader worker processes that decode and transform the images (each
+            process of a multi-process run has its own); 0 decodes in this process.
     Returns:
         a :class:`ScoreSummary`.
     Raises:
@@ -76,7 +83,7 @@ def score_dataset(scorer, source, out_file: str | Path, *, progress: bool = True
         share = [item for k, item in enumerate(inputs) if k % state.num_processes == state.process_index]
         todo = [item for item in share if item.id not in found.ids]
         scored, errors = _score_into(scorer, inputs, todo, journal_path(out, state.process_index, state.num_processes),
-                                     progress=progress and state.is_main_process)
+                                     progress=progress and state.is_main_process, num_workers=num_workers)
         state.wait_for_everyone()
         rows_in_file, duplicates = None, found.duplicates
         if state.is_main_process:
@@ -89,28 +96,67 @@ def score_dataset(scorer, source, out_file: str | Path, *, progress: bool = True
                         len(duplicates), duplicates[:5])
 
 
-def _score_into(scorer, inputs, todo: list, journal: Path, *, progress: bool) -> tuple[int, int]:
-    """Score ``todo`` in batches, appending each batch's rows to ``journal``; (scored, errors)."""
-    batch_size = scorer.config.batch_size
+class _Decoded(torch.utils.data.Dataset):
+    """The images still to score, decoded and transformed on access, so that DataLoader workers
+    do it beside the model's forward passes. An image that cannot be decoded gives its error
+    message instead of pixels (the runner writes it as an error row)."""
+
+    def __init__(self, inputs, items: list, transform):
+        self.inputs, self.items, self.transform = inputs, items, transform
+
+    def __len__(self) -> int:
+        return len(self.items)
+
+    def __getitem__(self, i: int):
+        item = self.items[i]
+        try:
+            image = self.inputs.load(item)
+        except UnreadableImage as e:
+            return item.id, None, str(e)
+        return item.id, (image if self.transform is None else self.transform(image)), None
+
+
+def _collate(samples: list) -> tuple[list[str], object, list[str | None]]:
+    """(ids, pixels of the readable images stacked (B, 3, S, S), or their PIL images when the
+    scorer has no ``image_transform``, per-sample error or None)."""
+    ids = [s[0] for s in samples]
+    errors = [s[2] for s in samples]
+    arrays = [s[1] for s in samples if s[2] is None]
+    if not arrays or not hasattr(arrays[0], "shape"):
+        return ids, arrays, errors
+    if isinstance(arrays[0], torch.Tensor):
+        return ids, torch.stack(arrays), errors
+    return ids, torch.from_numpy(np.stack(arrays)), errors  # a numpy transform (the ONNX student)
+
+
+def _score_into(scorer, inputs, todo: list, journal: Path, *, progress: bool, num_workers: int = 0
+                ) -> tuple[int, int]:
+    """Score ``todo`` in batches, appending each batch's rows to ``journal``; (scored, errors).
+
+    Images are decoded and transformed by ``num_workers`` DataLoader worker processes (0: in
+    this process), into pinned memory when the scorer runs on CUDA.
+    """
+    transform = getattr(scorer, "image_transform", None)
+    loader = torch.utils.data.DataLoader(
+        _Decoded(inputs, todo, transform), batch_size=scorer.config.batch_size, shuffle=False,
+        num_workers=num_workers, collate_fn=_collate,
+        pin_memory=str(getattr(scorer, "device", "")).startswith("cuda"))
     scored = errors = 0
     bar = tqdm(total=len(todo), desc="scoring", unit="img", disable=not progress)
     with JournalWriter(journal) as writer:
-        for start in range(0, len(todo), batch_size):
-            batch = todo[start:start + batch_size]
-            rows: list[dict | None] = [None] * len(batch)
-            images, slots = [], []
-            for i, item in enumerate(batch):
-                try:
-                    images.append(inputs.load(item))
-                    slots.append(i)
-                except UnreadableImage as e:
-                    rows[i] = {"id": item.id, "error": str(e)}
+        for ids, pixels, failed in loader:
+            rows: list[dict] = []
+            if len(pixels):
+                scored_rows = scorer.score_images(pixels) if transform is None else scorer.score_pixel_values(pixels)
+                scored_rows = iter(scored_rows)
+            for id_, error in zip(ids, failed, strict=True):
+                if error is not None:
+                    rows.append({"id": id_, "error": error})
                     errors += 1
-            if images:
-                for i, row in zip(slots, scorer.score_images(images), strict=True):
-                    rows[i] = {"id": batch[i].id, **row}
+                else:
+                    rows.append({"id": id_, **next(scored_rows)})
                     scored += 1
             writer.write(rows)
-            bar.update(len(batch))
+            bar.update(len(ids))
     bar.close()
     return scored, errors
