@@ -9,7 +9,7 @@ import pytest
 
 from cleanmap_train.cli import COMMANDS, build_parser
 
-HEAVY = ("torch", "transformers", "peft", "datasets", "timm", "accelerate", "lanelet2")
+HEAVY = ("torch", "transformers", "peft", "datasets", "timm", "accelerate", "lanelet2", "ray")
 
 
 def heavy_imports(code: str) -> list[str]:
@@ -35,6 +35,16 @@ def test_top_level_help_imports_no_torch():
     code = ("from cleanmap_train.cli import main\n"
             "try:\n    main(['--help'])\nexcept SystemExit as e:\n    assert e.code == 0")
     assert heavy_imports(code) == []
+
+
+def test_fusion_library_and_serial_engine_import_no_ray():
+    """Ray is an optional extra: only the ray engine imports it."""
+    code = ("import cleanmap_train.fusion, cleanmap_train.cli.fusion\n"
+            "from cleanmap_train.fusion.engine import run_areas\n"
+            "assert [o.result for o in run_areas(abs, [-1, 2], ids=['a', 'b'])] == [1, 2]\n"
+            "from cleanmap_train.cli import main\n"
+            "try:\n    main(['fusion', 'run', '--help'])\nexcept SystemExit as e:\n    assert e.code == 0")
+    assert "ray" not in heavy_imports(code)
 
 
 #: Parsers that still need torch to build, and why.

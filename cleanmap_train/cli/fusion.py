@@ -7,6 +7,7 @@ the work is in :mod:`cleanmap_train.fusion`.
 from __future__ import annotations
 
 import json
+from collections import Counter
 from pathlib import Path
 
 import numpy as np
@@ -42,7 +43,7 @@ def register(sub) -> None:
     r.add_argument("--images-per-map", type=int, default=10, help="images per local map (default 10)")
     r.add_argument("--tile-length", type=float, default=None,
                    help="link-area side in metres (default: 50, else 40 or 30 where the map has no 50 m link area)")
-    r.add_argument("--workers", type=int, default=1, help="parallel processes over link areas")
+    _engine_flags(r)
     r.add_argument("--config", type=Path, help="YAML with ReproduceConfig keys")
     r.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a config key")
     r.add_argument("--no-plots", action="store_true")
@@ -72,10 +73,49 @@ def register(sub) -> None:
                         "for road edges)")
     u.add_argument("--margin", type=float, default=20.0,
                    help="prior lanes within this many metres of a link area's points take part (default 20)")
+    _engine_flags(u)
     u.add_argument("--config", type=Path, help="YAML with FusionConfig keys")
     u.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a config key")
     u.add_argument("--overwrite", action="store_true", help="replace an existing --out file")
     u.set_defaults(func=_holding_out(run_fusion))
+
+
+def _engine_flags(p) -> None:
+    p.add_argument("--engine", choices=("serial", "ray"), default="serial",
+                   help="where link areas are fused: serial (this process, the default) or ray (Ray tasks; "
+                        "needs the cleanmap_train[ray] extra)")
+    p.add_argument("--ray-address", metavar="ADDR",
+                   help="Ray cluster to run on: auto (the cluster this node joined with ray start), HOST:6379 "
+                        "or ray://HOST:10001 (default: a new local Ray)")
+    p.add_argument("--num-cpus", type=int, help="CPUs of the local Ray (default: all of this machine's)")
+
+
+def _engine(args) -> dict:
+    """``engine`` / ``address`` / ``num_cpus`` for :func:`cleanmap_train.fusion.engine.run_areas`."""
+    from . import UsageError
+
+    if args.engine == "serial" and (args.ray_address is not None or args.num_cpus is not None):
+        raise UsageError("--ray-address and --num-cpus need --engine ray")
+    if args.ray_address is not None and args.num_cpus is not None:
+        raise UsageError("--num-cpus sets a local Ray's CPUs; a cluster at --ray-address has its own")
+    if args.num_cpus is not None and args.num_cpus < 1:
+        raise UsageError(f"--num-cpus must be >= 1, got {args.num_cpus}")
+    return {"engine": args.engine, "address": args.ray_address, "num_cpus": args.num_cpus}
+
+
+def _failed(failures: list[dict], n_areas: int, where) -> int:
+    """Exit status 1 when a link area failed (each named on stderr), else 0."""
+    import sys
+
+    if not failures:
+        return 0
+    print(f"cleanmap fusion: {len(failures)} of {n_areas} link area(s) failed (errors in {where}):", file=sys.stderr)
+    for f in failures[:20]:
+        seed = f" (seed {f['seed']})" if "seed" in f else ""
+        print(f"  link area {f['link_area']}{seed}: {f['error']}", file=sys.stderr)
+    if len(failures) > 20:
+        print(f"  ... and {len(failures) - 20} more", file=sys.stderr)
+    return 1
 
 
 def _holding_out(command):
@@ -103,6 +143,7 @@ def _holding_out(command):
 
 def run_reproduce(args) -> int:
     from ..fusion import MapError, ReproduceConfig, reproduce
+    from ..fusion.engine import EngineError
     from . import UsageError
 
     overrides = list(args.set)
@@ -110,16 +151,17 @@ def run_reproduce(args) -> int:
         overrides.append(f"tile_length={args.tile_length}")
     cfg = _typed(ReproduceConfig, args.config, overrides)
     for name, value in (("--link-areas", args.link_areas), ("--maps-per-area", args.maps_per_area),
-                        ("--images-per-map", args.images_per_map), ("--workers", args.workers)):
+                        ("--images-per-map", args.images_per_map)):
         if value < 1:
             raise UsageError(f"{name} must be >= 1, got {value}")
     if args.seeds < 1:
         raise UsageError(f"--seeds must be >= 1, got {args.seeds}")
+    engine = _engine(args)
     try:
         table = reproduce(args.map, args.out, seed=args.seed, seeds=args.seeds, n_link_areas=args.link_areas,
                           maps_per_area=args.maps_per_area, images_per_map=args.images_per_map,
-                          workers=args.workers, config=cfg, plots=not args.no_plots)
-    except (MapError, ValueError) as e:
+                          config=cfg, plots=not args.no_plots, **engine)
+    except (MapError, ValueError, EngineError) as e:
         raise UsageError(str(e)) from None
     from ..fusion.statistics import format_interval
 
@@ -131,7 +173,7 @@ def run_reproduce(args) -> int:
               f"F1 {format_interval(x['f1'], 2)}")
     print("paper (their data) mean AME: " + "  ".join(f"{p}={v:.2f}" for p, v in table["paper"]["mean"].items()))
     print(f"wrote {args.out}/table.json, table.md" + ("" if args.no_plots else ", ame.png, link_area.png"))
-    return 0
+    return _failed(table["failures"], len(table["seeds"]) * table["n_link_areas"], f"{args.out}/table.json")
 
 
 def _origin(args):
@@ -161,21 +203,14 @@ def _read_prior(args):
 
 
 def run_fusion(args) -> int:
-    from ..fusion import (
-        FusionConfig,
-        LinkArea,
-        MapError,
-        fuse_link_area,
-        parse_policy,
-        read_lane_map,
-        read_local_maps,
-    )
+    from ..fusion import FusionConfig, MapError, fuse_map, parse_policy, read_lane_map, read_local_maps
+    from ..fusion.engine import EngineError
     from ..fusion.io_geojson import lanes_to_features, write_lane_map
     from ..fusion.lanelet2_update import write_lanelet2
-    from ..fusion.maps import LaneLine, MapChange
     from . import UsageError
 
     cfg = _typed(FusionConfig, args.config, args.set)
+    engine = _engine(args)
     try:
         policy = parse_policy(args.policy)
         prior, prior_area, frame, lmap = _read_prior(args)
@@ -183,73 +218,45 @@ def run_fusion(args) -> int:
         gt = read_lane_map(args.ground_truth, frame).lanes if args.ground_truth else None
     except (MapError, ValueError) as e:
         raise UsageError(str(e)) from None
-    by_area: dict[str, list] = {}
-    for m in local:
-        by_area.setdefault(m.link_area, []).append(m)
-    claimed: dict[str, str] = {}
-    geo = {"frame": frame, "local_metres": args.local_metres}
-    features, changes = [], []
-    report = {"prior": str(args.prior), "prior_name": lmap.name if lmap else args.prior.name,
-              "frame": frame.to_json() if frame else None, "policy": policy.name, "rule": policy.describe(),
-              "link_areas": {}, "notes": []}
-    for area_id, maps in by_area.items():
-        pts = np.concatenate([m.points for m in maps if len(m.points)] or [np.zeros((0, 2))])
-        if len(pts) == 0:
-            report["notes"].append(f"link area {area_id}: its local maps hold no points; skipped")
-            continue
-        lo, hi = pts.min(axis=0) - args.margin, pts.max(axis=0) + args.margin
-
-        def near(lane, lo=lo, hi=hi):
-            return bool(((lane.points >= lo) & (lane.points <= hi)).all(axis=1).any())
-
-        mine = [lane for lane in prior if prior_area.get(lane.id, area_id) == area_id and near(lane)]
-        for lane in mine:
-            if lane.id in claimed:
-                report["notes"].append(f"prior lane {lane.id} lies in link areas {claimed[lane.id]} and {area_id}; "
-                                       f"the update of {claimed[lane.id]} is kept")
-        mine = [lane for lane in mine if lane.id not in claimed]
-        claimed.update({lane.id: area_id for lane in mine})
-        area_gt = [lane for lane in gt if near(lane)] if gt else None
-        try:
-            result = fuse_link_area(LinkArea(area_id, mine, maps, area_gt), policy, cfg)
-        except (MapError, ValueError) as e:
-            raise UsageError(f"link area {area_id}: {e}") from None
-        status = result.update.status
-        lanes = [lane if status.get(lane.id) != "added" else LaneLine(f"{area_id}/{lane.id}", lane.points, lane.type)
-                 for lane in result.update.lanes]
-        props = {lane.id: {"link_area": area_id, "status": status.get(lane.id.split("/", 1)[-1], "unchanged")}
-                 for lane in lanes}
-        features += lanes_to_features(lanes, props, **geo)
-        changes += [c if c.kind != "add" else MapChange("add", f"{area_id}/{c.lane_id}", geometry=c.geometry, note=c.note)
-                    for c in result.update.changes]
-        report["link_areas"][area_id] = result.to_json()
+    if args.out_osm and lmap is None:
+        raise UsageError("--out-osm needs a Lanelet2 .osm prior")
+    try:
+        fused = fuse_map(prior, local, policy, cfg, prior_area=prior_area, ground_truth=gt, margin=args.margin,
+                         **engine)
+    except (EngineError, ValueError) as e:
+        raise UsageError(str(e)) from None
+    n_maps = Counter(m.link_area for m in local)
+    for area_id, result in fused.results.items():
         m = result.metrics or {}
-        print(f"link area {area_id}: {len(result.selected)}/{len(maps)} local maps selected, "
+        print(f"link area {area_id}: {len(result.selected)}/{n_maps[area_id]} local maps selected, "
               f"{len(result.fused_lanes)} fused lanes, changes: "
               + (", ".join(f"{c.kind} {c.lane_id}" for c in result.update.changes) or "none")
               + (f", AME {m['ame']:.3f} m, coverage {m['coverage']:.2f}" if m.get("ame") is not None
                  and np.isfinite(m["ame"]) else ""))
-    untouched = [lane for lane in prior if lane.id not in claimed]
-    features += lanes_to_features(untouched, {lane.id: {"status": "not in a link area"} for lane in untouched}, **geo)
+    geo = {"frame": frame, "local_metres": args.local_metres}
+    features = lanes_to_features(fused.lanes, fused.properties, **geo)
     write_lane_map(args.out, features=features, **geo)
+    report = {"prior": str(args.prior), "prior_name": lmap.name if lmap else args.prior.name,
+              "frame": frame.to_json() if frame else None, "policy": policy.name, "rule": policy.describe(),
+              "engine": {k: v for k, v in engine.items() if v is not None},
+              "n_link_areas": fused.n_link_areas, "n_failed": fused.n_failed, "failures": fused.failures,
+              "link_areas": {a: r.to_json() for a, r in fused.results.items()}, "notes": list(fused.notes)}
     written = [f"{args.out} ({len(features)} lanes, "
                + ("local metres" if args.local_metres or frame is None else "WGS84 lon/lat") + ")"]
     if lmap is not None:
         osm = args.out_osm or args.out.with_suffix(".osm")
         try:
-            w = write_lanelet2(osm, lmap, changes)
+            w = write_lanelet2(osm, lmap, fused.changes)
         except MapError as e:
             raise UsageError(str(e)) from None
         report["lanelet2"] = w.to_json()
         report["notes"] += w.notes
         written.append(f"{osm} (Lanelet2: {len(w.shifted_ways)} ways shifted, {len(w.deleted_ways)} made virtual, "
                        f"{len(w.added_ways)} added)")
-    elif args.out_osm:
-        raise UsageError("--out-osm needs a Lanelet2 .osm prior")
     report_path = args.report or args.out.with_suffix(".report.json")
     report_path.parent.mkdir(parents=True, exist_ok=True)
     report_path.write_text(json.dumps(report, indent=1))
     for note in report["notes"]:
         print(f"note: {note}")
     print("wrote " + ", ".join(written) + f" and {report_path}")
-    return 0
+    return _failed(fused.failures, fused.n_link_areas, report_path)

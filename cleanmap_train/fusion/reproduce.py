@@ -12,6 +12,10 @@ fusion + update. Writes
   paper's numbers; the map it ran on;
 - ``table.md`` (:mod:`.report`); ``ame.png`` and ``link_area.png``; ``config.yaml``.
 
+The (seed, link area) units are fused on an engine (:mod:`.engine`: this process, or Ray tasks);
+a unit whose fusion raises is listed under ``failures`` (seed, link area, error) and left out of
+the rows and means, and every other unit is kept.
+
 The paper's link areas and data are not ours: our rows are link areas of the given map with
 simulated local maps.
 """
@@ -19,9 +23,8 @@ simulated local maps.
 from __future__ import annotations
 
 import json
-import multiprocessing as mp
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field, replace
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -29,6 +32,7 @@ import numpy as np
 from ..config import save_yaml, to_dict
 from ..paper_reference import FUSION_AME, FUSION_AME_MEAN, FUSION_MAP_CONFIDENCES
 from .changes import ChangeConfig, modify_prior
+from .engine import AreaOutcome, run_areas
 from .io_lanelet2 import LANE_MARKING_TYPES, ROAD_EDGE_TYPES, Lanelet2Map, read_lanelet2
 from .maps import LinkArea
 from .pipeline import FusionConfig, LinkAreaResult, fuse_link_area, json_safe
@@ -104,7 +108,7 @@ def build_link_areas(map_path, *, seed: int = 0, n_link_areas: int = 6, maps_per
 
 
 def run_policies(area: LinkArea, policies: tuple[str, ...], fusion: FusionConfig) -> dict[str, LinkAreaResult]:
-    """Every policy on one link area (pure; runs in a worker process when parallel)."""
+    """Every policy on one link area (pure; runs in a Ray task on the ray engine)."""
     return {name: fuse_link_area(area, parse_policy(name), fusion) for name in policies}
 
 
@@ -156,22 +160,27 @@ def summarise(rows: list[dict], policies, *, n_resamples: int = 2000) -> dict:
     return out
 
 
-def _fuse_all(areas: list[LinkArea], config: ReproduceConfig, workers: int) -> list[dict[str, LinkAreaResult]]:
-    if workers > 1 and len(areas) > 1:
-        with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as ex:
-            return list(ex.map(run_policies, areas, [config.policies] * len(areas), [config.fusion] * len(areas)))
-    return [run_policies(a, config.policies, config.fusion) for a in areas]
+def fuse_units(units: list[tuple[int, LinkArea]], config: ReproduceConfig, *, engine: str = "serial",
+               address: str | None = None, num_cpus: int | None = None) -> list[AreaOutcome]:
+    """Every policy on each ``(seed, link area)`` unit (:func:`run_policies`) on ``engine``
+    (:func:`.engine.run_areas`); one outcome per unit, in order."""
+    fn = partial(run_policies, policies=config.policies, fusion=config.fusion)
+    return run_areas(fn, [a for _, a in units], ids=[a.id for _, a in units], engine=engine, address=address,
+                     num_cpus=num_cpus)
 
 
 def reproduce(map_path, out_dir, *, seed: int = 0, seeds: int = 1, n_link_areas: int = 6, maps_per_area: int = 5,
               confidence_source: ConfidenceSource | None = None, images_per_map: int = 10, workers: int = 1,
-              config: ReproduceConfig | None = None, plots: bool = True) -> dict:
+              config: ReproduceConfig | None = None, plots: bool = True, engine: str = "serial",
+              address: str | None = None, num_cpus: int | None = None) -> dict:
     """Run the protocol for seeds ``seed .. seed + seeds - 1`` and write the outputs under ``out_dir``;
     returns the table (as JSON data).
 
-    ``confidence_source`` gives the per-image confidences (default: ``SimulatedConfidence``);
-    ``workers > 1`` fuses link areas in parallel processes (confidences are drawn first, in this
-    process, so a model-backed source is never copied to workers).
+    ``confidence_source`` gives the per-image confidences (default: ``SimulatedConfidence``).
+    Every seed's link areas are simulated first, in this process (so a model-backed source is
+    never copied to a worker), then all (seed, link area) units are fused on ``engine``
+    (:func:`.engine.run_areas`: ``serial``, or ``ray`` at ``address`` or on a local Ray of
+    ``num_cpus`` CPUs); ``workers > 1`` with the serial engine is a local Ray of ``workers`` CPUs.
     """
     config = config or ReproduceConfig()
     for p in config.policies:
@@ -180,17 +189,21 @@ def reproduce(map_path, out_dir, *, seed: int = 0, seeds: int = 1, n_link_areas:
         raise ValueError(f"seeds must be >= 1, got {seeds}")
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
+    if workers < 1:
+        raise ValueError(f"workers must be >= 1, got {workers}")
+    if workers > 1 and engine == "serial":
+        engine, num_cpus = "ray", workers
     lmap, search = find_map_link_areas(map_path, n_link_areas, config)
-    units, rows, details = [], [], {}
+    units: list[tuple[int, LinkArea]] = []
     for s in range(seed, seed + seeds):
         built = simulate_link_areas(search.tiles, seed=s, maps_per_area=maps_per_area, images_per_map=images_per_map,
                                     config=config, confidence_source=confidence_source)
-        areas = [a for a, _ in built]
-        results = _fuse_all(areas, config, workers)
-        rows += [_row(s, a, r) for a, r in zip(areas, results, strict=True)]
-        if s == seed:
-            units = list(zip(areas, results, strict=True))
-            details = {a.id: {p: r.to_json() for p, r in res.items()} for a, res in units}
+        units += [(s, a) for a, _ in built]
+    outcomes = fuse_units(units, config, engine=engine, address=address, num_cpus=num_cpus)
+    rows = [_row(s, a, o.result) for (s, a), o in zip(units, outcomes, strict=True) if o.ok]
+    failures = [{"seed": s, **o.failure_json()} for (s, _), o in zip(units, outcomes, strict=True) if not o.ok]
+    first = [(a, o.result) for (s, a), o in zip(units, outcomes, strict=True) if s == seed and o.ok]
+    details = {a.id: {p: r.to_json() for p, r in res.items()} for a, res in first}
     source_name = type(confidence_source).__name__ if confidence_source is not None else "SimulatedConfidence"
     n_areas = len(search.tiles)
     table = {
@@ -203,6 +216,7 @@ def reproduce(map_path, out_dir, *, seed: int = 0, seeds: int = 1, n_link_areas:
         "link_area_search": search.tried, "maps_per_area": maps_per_area, "images_per_map": images_per_map,
         "confidence_source": source_name, "policies": list(config.policies),
         "policy_rules": {p: parse_policy(p).describe() for p in config.policies},
+        "engine": engine, "n_failed": len(failures), "failures": failures,
         "rows": rows,
         "mean": _means(rows, config.policies),
         "summary": summarise(rows, config.policies, n_resamples=config.bootstrap_resamples),
@@ -221,7 +235,8 @@ def reproduce(map_path, out_dir, *, seed: int = 0, seeds: int = 1, n_link_areas:
         from .plots import plot_ame_bars, plot_link_area
 
         plot_ame_bars(table, out_dir / "ame.png", paper=table["paper"])
-        area, res = units[0]
-        pol = config.plot_policy if config.plot_policy in res else config.policies[0]
-        plot_link_area(area, res[pol], out_dir / "link_area.png", map_name=table["map_file"])
+        if first:  # the first seed's first link area that fused
+            area, res = first[0]
+            pol = config.plot_policy if config.plot_policy in res else config.policies[0]
+            plot_link_area(area, res[pol], out_dir / "link_area.png", map_name=table["map_file"])
     return table

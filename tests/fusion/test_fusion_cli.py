@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from cleanmap_train.cli import main
-from cleanmap_train.fusion import read_lane_map, read_lanelet2, write_lane_map, write_local_maps
+from cleanmap_train.fusion import LaneLine, read_lane_map, read_lanelet2, write_lane_map, write_local_maps
 from cleanmap_train.fusion.io_geojson import FRAME_MEMBER
 from cleanmap_train.fusion.reproduce import build_link_areas
 
@@ -86,3 +86,49 @@ def test_run_on_a_lanelet2_prior_writes_lanelet2_and_wgs84(kashiwa_path, tmp_pat
             orig = next(lane for lane in prior.lanes if lane.id == c["lane_id"])
             assert np.abs(moved.points - orig.points - c["offset"]).max() < 0.01
     assert len(report["lanelet2"]["added_ways"]) == sum(c["kind"] == "add" for c in detected)
+
+
+def test_run_records_a_failing_link_area_and_keeps_the_others(osm_path, tmp_path, capsys, monkeypatch):
+    from cleanmap_train.fusion import map_fusion
+
+    areas = [a for a, _ in build_link_areas(osm_path, seed=2, n_link_areas=2, images_per_map=4)]
+    for a in areas:  # lane ids unique across the two areas, each lane in its own link area
+        a.prior = [LaneLine(f"{a.id}/{lane.id}", lane.points, lane.type) for lane in a.prior]
+    prior = write_lane_map(tmp_path / "prior.geojson", [lane for a in areas for lane in a.prior],
+                           properties={lane.id: {"link_area": a.id} for a in areas for lane in a.prior})
+    local = write_local_maps(tmp_path / "local.geojson", [m for a in areas for m in a.local_maps])
+    args = ["fusion", "run", "--prior", str(prior), "--local-maps", str(local), "--policy", "seq3"]
+    assert main(args + ["--out", str(tmp_path / "all.geojson")]) == 0
+    capsys.readouterr()
+    real, bad = map_fusion.fuse_link_area, areas[1].id
+
+    def fails(area, policy, config):
+        if area.id == bad:
+            raise ValueError(f"link area {area.id}: bad geometry")
+        return real(area, policy, config)
+
+    monkeypatch.setattr(map_fusion, "fuse_link_area", fails)
+    out = tmp_path / "one_failed.geojson"
+    assert main(args + ["--out", str(out)]) == 1  # exit 1: a link area failed
+    err = capsys.readouterr().err
+    assert f"1 of 2 link area(s) failed (errors in {out.with_suffix('.report.json')})" in err
+    assert f"link area {bad}: ValueError: link area {bad}: bad geometry" in err
+    report = json.loads(out.with_suffix(".report.json").read_text())
+    full = json.loads((tmp_path / "all.report.json").read_text())
+    assert report["n_link_areas"] == 2 and report["n_failed"] == 1 and report["engine"] == {"engine": "serial"}
+    assert report["failures"] == [{"link_area": bad, "error": f"ValueError: link area {bad}: bad geometry"}]
+    assert list(report["link_areas"]) == [areas[0].id]
+    assert report["link_areas"][areas[0].id] == full["link_areas"][areas[0].id]
+    status = {f["properties"]["lane_id"]: f["properties"]["status"] for f in json.loads(out.read_text())["features"]}
+    assert {status[lane.id] for lane in areas[1].prior} == {"failed"}  # its prior lanes kept as they were
+
+
+def test_engine_flag_errors(tmp_path, capsys):
+    base = ["fusion", "run", "--prior", "p.geojson", "--local-maps", "l.geojson", "--out", str(tmp_path / "o.geojson")]
+    assert main(base + ["--ray-address", "auto"]) == 2
+    assert "--ray-address and --num-cpus need --engine ray" in capsys.readouterr().err
+    assert main(base + ["--engine", "ray", "--ray-address", "auto", "--num-cpus", "2"]) == 2
+    assert "a cluster at --ray-address has its own" in capsys.readouterr().err
+    assert main(["fusion", "reproduce", "--map", "x.osm", "--out", str(tmp_path / "r"), "--engine", "ray",
+                 "--num-cpus", "0"]) == 2
+    assert "--num-cpus must be >= 1, got 0" in capsys.readouterr().err

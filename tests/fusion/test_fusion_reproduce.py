@@ -4,8 +4,8 @@ import math
 import numpy as np
 import pytest
 
-from cleanmap_train.fusion import ReproduceConfig, reproduce
-from cleanmap_train.fusion.reproduce import TABLE_POLICIES, build_link_areas, run_policies
+from cleanmap_train.fusion import reproduce
+from cleanmap_train.fusion.reproduce import TABLE_POLICIES, build_link_areas
 from cleanmap_train.fusion.statistics import format_interval, mean_interval, paired_difference
 from cleanmap_train.paper_reference import FUSION_AME, FUSION_AME_MEAN
 
@@ -25,6 +25,7 @@ def test_writes_table_figures_and_config(table):
     disk = json.loads((out / "table.json").read_text())
     assert disk["rows"] == t["rows"] and disk["policies"] == list(TABLE_POLICIES)
     assert t["seeds"] == [0, 1] and len(t["rows"]) == 4 and "not the paper's data" in t["data"]
+    assert t["engine"] == "serial" and t["n_failed"] == 0 and t["failures"] == []
     assert [(r["seed"], r["link_area"]) for r in t["rows"]][:2] == [(0, t["rows"][0]["link_area"]),
                                                                      (0, t["rows"][1]["link_area"])]
     assert "mapping_example.osm (Lanelet2, lat 49.0018 to 49.0111" in t["data"] and t["map_file"] == "mapping_example.osm"
@@ -69,18 +70,6 @@ def test_statistics():
     assert d["n"] == 2 and d["mean"] == pytest.approx(0.15)
     assert format_interval({"mean": 0.3, "low": 0.25, "high": 0.35}) == "0.300 [0.250, 0.350]"
     assert format_interval({"mean": None}) == "-"
-
-
-def test_parallel_equals_serial(osm_path):
-    areas = [a for a, _ in build_link_areas(osm_path, seed=3, n_link_areas=2, images_per_map=6)]
-    cfg = ReproduceConfig()
-    serial = [run_policies(a, ("seq3",), cfg.fusion)["seq3"].metrics["ame"] for a in areas]
-    import multiprocessing as mp
-    from concurrent.futures import ProcessPoolExecutor
-
-    with ProcessPoolExecutor(2, mp_context=mp.get_context("spawn")) as ex:
-        par = [r["seq3"].metrics["ame"] for r in ex.map(run_policies, areas, [("seq3",)] * 2, [cfg.fusion] * 2)]
-    assert par == serial
 
 
 def test_seed_changes_the_simulation_not_the_link_areas(osm_path):
