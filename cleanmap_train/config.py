@@ -16,8 +16,6 @@ from typing import Any, TypeVar, Union
 
 import yaml
 
-from .jsonl import jsonl_objects  # noqa: F401 - re-exported: scoring.writer parses its journal with it
-
 T = TypeVar("T")
 
 

@@ -14,7 +14,7 @@ A null label (or an empty description) gives no sample for that task.
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 
 from ..factors import (
@@ -84,3 +84,17 @@ def instruction_samples(row: Mapping, tasks: Sequence[str] | None = None) -> lis
             answer = str(int(FACTORS[task].stored_to_answer(value)))
         out.append(InstructionSample(task, prompt, answer))
     return out
+
+
+def dataset_samples(meta: Iterable[Mapping], tasks: Sequence[str] | None, source: str
+                    ) -> Iterator[tuple[int, Mapping, list[InstructionSample]]]:
+    """``(index, row, instruction_samples(row, tasks))`` for every row of ``meta`` (a dataset
+    split without its image column); a malformed row raises ``ValueError`` naming ``source``,
+    the row's index and its id."""
+    for i, row in enumerate(meta):
+        try:
+            samples = instruction_samples(row, tasks)
+        except (KeyError, TypeError, ValueError) as e:
+            name = f"row {i} (id {row['id']!r})" if "id" in row else f"row {i}"
+            raise ValueError(f"{source} {name}: malformed row: {e}") from None
+        yield i, row, samples

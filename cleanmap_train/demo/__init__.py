@@ -14,7 +14,7 @@ oracle-DPCS agreement in :mod:`cleanmap_train.evaluation.oracle`).
 
 from __future__ import annotations
 
-import importlib
+from ..lazy import lazy_exports
 
 _EXPORTS = {
     "DemoConfig": "config", "load_demo_config": "config",
@@ -23,11 +23,6 @@ _EXPORTS = {
 }
 
 
-def __getattr__(name: str):
-    # loaded on first use, so importing one submodule (e.g. demo.table1) stays cheap
-    if name in _EXPORTS:
-        return getattr(importlib.import_module(f"{__name__}.{_EXPORTS[name]}"), name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-
-
+# loaded on first use, so importing one submodule (e.g. demo.table1) stays cheap
+__getattr__, __dir__ = lazy_exports(__name__, _EXPORTS, globals())
 __all__ = sorted(_EXPORTS)

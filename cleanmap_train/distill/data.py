@@ -1,7 +1,7 @@
 """Distillation examples: image + cached teacher targets + the labels the dataset has.
 
 One example per dataset row (not per task: the student predicts every factor in one pass).
-Labels come from :func:`cleanmap_train.data.instructions.instruction_samples`, the same
+Labels come from :func:`cleanmap_train.data.instructions.dataset_samples`, the same
 definition the teacher was trained with, converted to the stored orientation of the student's
 heads: a factor label is ``answer_to_stored(answer)`` (degradation as a severity), the C_L label
 is 1 for "clear" and 0 for "unclear". Tasks the recipe does not list, and null labels, become
@@ -16,7 +16,7 @@ import torch
 from PIL import Image
 
 from ..data.images import load_image
-from ..data.instructions import LANE_CLARITY_TASK, instruction_samples
+from ..data.instructions import LANE_CLARITY_TASK, dataset_samples
 from ..factors import FACTORS, LANE_CLARITY_POSITIVE
 from .losses import NO_LABEL
 from .targets import TeacherTargets
@@ -37,11 +37,7 @@ def label_arrays(dataset: datasets.Dataset, factor_keys: tuple[str, ...], tasks:
     labels = np.full((len(dataset), len(factor_keys)), NO_LABEL, np.int64)
     clarity = np.full(len(dataset), NO_LABEL, np.int64)
     index = {k: i for i, k in enumerate(factor_keys)}
-    for r, row in enumerate(meta):
-        try:
-            samples = instruction_samples(row, wanted)
-        except (KeyError, TypeError, ValueError) as e:
-            raise ValueError(f"{source} row {r} (id {row.get('id')!r}): malformed row: {e}") from None
+    for r, _row, samples in dataset_samples(meta, wanted, source):
         for s in samples:
             if s.task == LANE_CLARITY_TASK:
                 clarity[r] = int(s.answer == LANE_CLARITY_POSITIVE)

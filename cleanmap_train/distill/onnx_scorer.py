@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 from PIL import Image
 
-from ..scoring.rows import score_rows
+from ..scoring.rows import BatchedRows
 from ..scoring.settings import ScoringConfig
 from .scorer import answer_probs_from_stored
 
@@ -67,7 +67,7 @@ def _softmax64(logits: np.ndarray) -> np.ndarray:
     return z / z.sum(axis=-1, keepdims=True)
 
 
-class OnnxStudentScorer:
+class OnnxStudentScorer(BatchedRows):
     """Scores road images with an exported ONNX student (``cleanmap export --format onnx``).
 
     Args:
@@ -127,22 +127,9 @@ class OnnxStudentScorer:
         probs, c_l = self.stored_distributions(pixel_values)
         return answer_probs_from_stored(probs, self.head_keys, self.config.factor_keys), c_l
 
-    def score_pixel_values(self, pixel_values) -> list[dict]:
-        """Rows (without ``id``) for a (B, 3, S, S) batch (numpy, or a CPU tensor from the score
-        runner's DataLoader), in batches of ``config.batch_size``."""
-        x = np.asarray(pixel_values, dtype=np.float32)
-        rows = []
-        for start in range(0, x.shape[0], self.config.batch_size):
-            probs, c_l = self.distributions(x[start:start + self.config.batch_size])
-            rows.extend(score_rows(probs, c_l, self.config))
-        return rows
-
-    def score_images(self, images: list) -> list[dict]:
-        """Rows (without ``id``) for PIL images, in batches of ``config.batch_size``."""
-        rows = []
-        for start in range(0, len(images), self.config.batch_size):
-            rows.extend(self.score_pixel_values(self.pixel_values(images[start:start + self.config.batch_size])))
-        return rows
+    def placed(self, pixel_values) -> np.ndarray:
+        """A batch (numpy, or a CPU tensor from the score runner's DataLoader) as float32 numpy."""
+        return np.asarray(pixel_values, dtype=np.float32)
 
 
 def load_onnx_scorer(directory: Path, config: ScoringConfig | None = None, device=None) -> OnnxStudentScorer:

@@ -24,11 +24,11 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from scipy import stats
 from torch import nn
 
 from .. import confidence as conf
 from ..config import ConfigError
+from ..evaluation.metrics import srcc_or_none
 from ..scoring.settings import ScoringConfig
 from ..train.kinds import TrainParts
 from ..train.recipe import expand_tasks
@@ -194,8 +194,8 @@ def evaluate_distillation(model, dataset: DistillDataset, batch_size: int, accel
                "eval_examples": int(len(dataset))}
     if sums[5] > 0:
         metrics["eval_mae"] = float(sums[4] / sums[5])
-    if len(pairs) >= 2:
-        s, t = np.array(pairs).T
-        if np.ptp(s) > 0 and np.ptp(t) > 0:
-            metrics["eval_dpcs_srcc"] = float(stats.spearmanr(s, t).statistic)
+    if pairs:
+        srcc = srcc_or_none(*np.array(pairs).T)
+        if srcc is not None:
+            metrics["eval_dpcs_srcc"] = srcc
     return metrics

@@ -13,7 +13,7 @@ from abc import ABC, abstractmethod
 import numpy as np
 import torch
 
-from .rows import score_rows
+from .rows import BatchedRows
 from .settings import ScoringConfig
 
 #: ``ScoringConfig.dtype`` names -> torch dtypes ("auto" keeps the model's own).
@@ -27,7 +27,7 @@ def resolve_device(name: str) -> torch.device:
     return torch.device(name)
 
 
-class BaseScorer(ABC):
+class BaseScorer(BatchedRows, ABC):
     """Places ``model`` on the config's device and dtype in eval mode, and turns images into rows.
 
     Args:
@@ -66,21 +66,9 @@ class BaseScorer(ABC):
         object that the score runner's DataLoader workers apply (:mod:`.runner`)."""
         return self.model.image_transform
 
-    def score_pixel_values(self, pixel_values: torch.Tensor) -> list[dict]:
-        """Rows (without ``id``) for a (B, 3, S, S) batch, in batches of ``config.batch_size``."""
-        rows = []
-        pixel_values = pixel_values.to(self.device, non_blocking=pixel_values.is_pinned())
-        for start in range(0, pixel_values.shape[0], self.config.batch_size):
-            probs, c_l = self.distributions(pixel_values[start:start + self.config.batch_size])
-            rows.extend(score_rows(probs, c_l, self.config))
-        return rows
-
-    def score_images(self, images: list) -> list[dict]:
-        """Rows (without ``id``) for PIL images of any size and mode."""
-        rows = []
-        for start in range(0, len(images), self.config.batch_size):
-            rows.extend(self.score_pixel_values(self.pixel_values(images[start:start + self.config.batch_size])))
-        return rows
+    def placed(self, pixel_values: torch.Tensor) -> torch.Tensor:
+        """A batch on the scorer's device (asynchronously from pinned memory)."""
+        return pixel_values.to(self.device, non_blocking=pixel_values.is_pinned())
 
     def pixel_values(self, images: list) -> torch.Tensor:
         """PIL images -> (B, 3, S, S) on the scorer's device (the model's own transform)."""

@@ -82,3 +82,30 @@ def score_rows(answer_probs: Mapping[str, np.ndarray], c_l: np.ndarray, config: 
             "dpcs": float(dpcs[b]),
         })
     return rows
+
+
+class BatchedRows:
+    """``score_pixel_values`` and ``score_images`` in batches of ``config.batch_size``, for a
+    scorer with ``config``, ``pixel_values(images)`` and ``distributions(pixel_values)``: the
+    MLLM's and the students' (PyTorch and ONNX). ``placed`` puts a batch where the model runs."""
+
+    def placed(self, pixel_values):
+        return pixel_values
+
+    def score_pixel_values(self, pixel_values) -> list[dict]:
+        """Rows (without ``id``) for a (B, 3, S, S) batch."""
+        pixel_values = self.placed(pixel_values)
+        size = self.config.batch_size
+        rows = []
+        for start in range(0, pixel_values.shape[0], size):
+            probs, c_l = self.distributions(pixel_values[start:start + size])
+            rows.extend(score_rows(probs, c_l, self.config))
+        return rows
+
+    def score_images(self, images: list) -> list[dict]:
+        """Rows (without ``id``) for PIL images of any size and mode."""
+        size = self.config.batch_size
+        rows = []
+        for start in range(0, len(images), size):
+            rows.extend(self.score_pixel_values(self.pixel_values(images[start:start + size])))
+        return rows

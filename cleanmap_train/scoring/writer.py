@@ -22,7 +22,7 @@ from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
 
-from ..config import jsonl_objects
+from ..jsonl import jsonl_objects
 
 SHARD_GLOB = ".shard-*-of-*.jsonl"
 #: The columns of a written row, in order; error rows have only ``id`` and ``error``.

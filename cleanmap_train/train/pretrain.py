@@ -32,13 +32,13 @@ import datasets
 import numpy as np
 import torch
 import torch.nn.functional as F
-from PIL import Image
 from safetensors.torch import load_file, save_file
 from torch import nn
 from tqdm.auto import tqdm
 from transformers import get_cosine_schedule_with_warmup
 
 from ..config import read_json, to_dict
+from ..data.images import load_image
 from ..factors import FACTORS, NUM_ANSWERS
 
 STAGE_DIR = "pretrain"
@@ -100,18 +100,14 @@ def answer_targets(dataset: datasets.Dataset, tasks: tuple[str, ...], source: st
 
 
 def decode_images(dataset: datasets.Dataset, image_transform, source: str) -> torch.Tensor:
-    """Every image of ``dataset`` through the model's transform -> (rows, 3, S, S) float32."""
+    """Every image of ``dataset`` through the model's transform -> (rows, 3, S, S) float32.
+
+    Raises :class:`~cleanmap_train.data.images.ImageDecodeError` naming the row."""
     images = dataset.select_columns(["image"])
-    out = []
-    for i in range(len(images)):
-        try:
-            image = images[i]["image"]
-            if not isinstance(image, Image.Image):
-                raise TypeError(f"expected an image, got {type(image).__name__}")
-            out.append(image_transform(image))
-        except Exception as e:  # corrupt bytes, missing file: name the row
-            raise ValueError(f"{source} row {i}: cannot read image: {e}") from None
-    return torch.stack(out)
+    if isinstance(images.features["image"], datasets.Image):  # decode here, so bad rows get named
+        images = images.cast_column("image", datasets.Image(decode=False))
+    return torch.stack([image_transform(load_image(images[i]["image"], f"{source} row {i}"))
+                        for i in range(len(images))])
 
 
 def factor_tasks(tasks: tuple[str, ...]) -> tuple[str, ...]:

@@ -27,7 +27,6 @@ from .pretrain import PretrainSection
 
 #: Instruction tasks besides the factor keys (the data contract's InstructionSample.task values).
 EXTRA_TASKS = ("lane_clarity", "description")
-TRACKERS = ("wandb", "tensorboard")
 
 
 def expand_tasks(tasks: list[str] | tuple[str, ...]) -> tuple[str, ...]:

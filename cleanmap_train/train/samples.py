@@ -17,7 +17,7 @@ import numpy as np
 import torch
 
 from ..data.images import load_image
-from ..data.instructions import LANE_CLARITY_TASK, instruction_samples
+from ..data.instructions import LANE_CLARITY_TASK, dataset_samples
 from ..factors import LANE_CLARITY_NEGATIVE, LANE_CLARITY_POSITIVE, SCORE_MAX, VISIBILITY_KEY
 from ..model.template import PromptTokenizer
 
@@ -69,11 +69,7 @@ def build_examples(dataset: datasets.Dataset, tasks: tuple[str, ...], source: st
         raise ValueError(f"{source}: the split is empty")
     meta = dataset.select(range(n)).remove_columns([c for c in ("image",) if c in dataset.column_names])
     out: list[TaskExample] = []
-    for i, row in enumerate(meta):
-        try:
-            samples = instruction_samples(row, tasks)
-        except (KeyError, TypeError, ValueError) as e:
-            raise ValueError(f"{source} {_row_name(meta, i)}: malformed row: {e}") from None
+    for i, row, samples in dataset_samples(meta, tasks, source):
         for s in samples:
             copies = (repeats or {}).get(s.task, 1)
             if s.task == LANE_CLARITY_TASK and lane_clarity == "graded":
