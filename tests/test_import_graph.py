@@ -20,11 +20,7 @@ PACKAGE = "cleanmap_train"
 ROOT = Path(__file__).resolve().parents[1] / PACKAGE
 
 #: Known function-level imports of a plug-in by a lower layer: (importer, imported).
-PLUGIN_IMPORTS_ALLOWED = {
-    # ``cleanmap export --format onnx`` of a student: scoring.export calls the student's ONNX exporter
-    ("cleanmap_train.scoring.export", "cleanmap_train.distill"),
-    ("cleanmap_train.scoring.export", "cleanmap_train.distill.onnx_export"),
-}
+PLUGIN_IMPORTS_ALLOWED: set[tuple[str, str]] = set()  # none: plug-ins come in through entry points
 
 
 def module_name(path: Path) -> str:

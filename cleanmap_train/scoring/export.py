@@ -33,12 +33,16 @@ from PIL import Image
 
 from ..config import to_dict
 from ..model.mllm import is_quantized
+from ..plugins import entry_points
 from .loaders import CONFIG_NAME, MLLM_MODEL_TYPE, load_scorer, open_mllm, read_model_config
 from .model_card import write_model_card
 from .scorer import Scorer
 from .settings import ScoringConfig
 
 EXPORT_INFO_NAME = "export_info.json"
+#: Entry point group of the ONNX exporters, by ``model_type``: ``(src, tmp, config, *, quantize,
+#: tolerance, probe[, opset]) -> report fields`` (``onnx``, ``parity``, ``variants``).
+ONNX_EXPORTERS = "cleanmap_train.onnx_exporters"
 PARITY_TOLERANCE = 1e-4
 PROBE_SEED = 0
 
@@ -213,22 +217,25 @@ def _export_copy(src: Path, out: Path, model_type: str, config: ScoringConfig, m
 
 def _export_onnx(src: Path, out: Path, model_type: str, config: ScoringConfig, merge_lora: bool, tolerance: float,
                  opset, quantize, images, report: dict) -> dict:
-    """A distilled student -> ONNX (:func:`cleanmap_train.distill.onnx_export.export_student_onnx`),
-    written beside ``out``, checked against PyTorch and moved into place only if it passes."""
-    if model_type != "cleanmap_student":
-        raise ExportError(f"{src}: --format onnx exports a distilled student (model_type 'cleanmap_student'); "
-                          f"this is {model_type!r}")
+    """A model directory -> ONNX by the exporter its package registers for its ``model_type``
+    (entry point group :data:`ONNX_EXPORTERS`; the distilled student's is
+    :func:`cleanmap_train.distill.onnx_export.export_student_onnx`), written beside ``out``,
+    checked against PyTorch and moved into place only if it passes."""
+    exporters = entry_points(ONNX_EXPORTERS)
+    if model_type not in exporters:
+        raise ExportError(f"{src}: --format onnx exports the model types {sorted(exporters) or 'of no installed package'} "
+                          f"(entry points {ONNX_EXPORTERS!r}); this is {model_type!r}")
     if merge_lora:
         raise ExportError(f"{src}: a student has no LoRA adapter to merge (export without --merge-lora)")
     if quantize not in (None, "int8"):
         raise ExportError(f"quantize must be 'int8' or none, got {quantize!r}")
-    from ..distill.onnx_export import DEFAULT_OPSET, export_student_onnx
+    export_onnx = exporters[model_type].load()
 
     tmp = out.with_name(out.name + ".export-tmp")
     shutil.rmtree(tmp, ignore_errors=True)
     try:
-        report.update(export_student_onnx(src, tmp, config, opset=opset or DEFAULT_OPSET, quantize=quantize,
-                                          tolerance=tolerance, probe=images))
+        report.update(export_onnx(src, tmp, config, quantize=quantize, tolerance=tolerance, probe=images,
+                                  **({"opset": opset} if opset else {})))
         par = report["parity"]
         if not par["passed"]:
             raise ExportParityError(f"ONNX export of {src} differs from the PyTorch student: max |delta p| = "
