@@ -1,7 +1,10 @@
 """``cleanmap fusion``: CleanMAP's fusion experiment (``reproduce``) and fusion of your own maps (``run``).
 
 The paper's confidence-driven local map fusion and map update. Thin: parsing and printing only;
-the work is in :mod:`cleanmap_train.fusion`.
+the work is in :mod:`cleanmap_train.fusion` (``run``: :func:`~cleanmap_train.fusion.map_fusion.fuse_map`
+partitions the job into link areas and fuses them on the engine ``--engine`` names, serial or Ray).
+A link area that fails is listed in the report with its error, the others are kept, and the
+command exits with status 1.
 """
 
 from __future__ import annotations
