@@ -19,6 +19,7 @@ from __future__ import annotations
 import contextlib
 import fcntl
 import json
+import logging
 import os
 import shutil
 import socket
@@ -27,6 +28,8 @@ import time
 from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass
 from pathlib import Path
+
+log = logging.getLogger(__name__)
 
 LOCK_SUFFIX = ".lock"
 #: Seconds a writer waits for the children of a killed holder (same host) to let go.
@@ -189,8 +192,8 @@ class OutputLock:
         os.fsync(fd)
         self._fd = fd
         if self.previous is not None:
-            print(f"note: took over the lock {self.path} left by {self.previous.describe()}, "
-                  "which no longer runs", file=sys.stderr)
+            log.warning("note: took over the lock %s left by %s, which no longer runs",
+                        self.path, self.previous.describe())
         return self
 
     def release(self) -> None:
@@ -338,4 +341,4 @@ def claim_output(path: Path, flag: str, *, overwrite: bool, keep: bool = False, 
                 entry.unlink()
     else:
         path.unlink()
-    print(f"--overwrite: deleted the earlier contents of {path} ({listing(held)})", flush=True)
+    log.warning("--overwrite: deleted the earlier contents of %s (%s)", path, listing(held))

@@ -77,7 +77,7 @@ def test_a_second_process_stops_at_once_naming_the_holder(tmp_path, lock_holder)
         assert lock.previous is None
 
 
-def test_the_lock_of_a_killed_process_is_taken_over(tmp_path, capfd):
+def test_the_lock_of_a_killed_process_is_taken_over(tmp_path, caplog):
     out = tmp_path / "run"
     dead = _killed_holder(out)
     assert lock_path(out).exists()  # kill -9 leaves the file ...
@@ -85,7 +85,7 @@ def test_the_lock_of_a_killed_process_is_taken_over(tmp_path, capfd):
     with OutputLock(out) as lock:
         assert lock.previous is not None and lock.previous.pid == dead and lock.previous.command == "killed holder"
         assert json.loads(lock.path.read_text())["pid"] == os.getpid()
-    assert f"took over the lock {lock_path(out)} left by pid {dead}" in capfd.readouterr().err
+    assert f"took over the lock {lock_path(out)} left by pid {dead}" in caplog.text
     assert not lock_path(out).exists()
 
 

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import logging
 import sys
 
 from ..config import ConfigError
@@ -62,8 +63,31 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     return parser
 
 
+class _StderrHandler(logging.StreamHandler):
+    """Writes to whatever ``sys.stderr`` is when a record is emitted (a test's capture, a
+    redirected stream), not to the one of when the handler was made."""
+
+    def __init__(self):
+        super().__init__()
+        self.setFormatter(logging.Formatter("%(message)s"))
+
+    def emit(self, record):
+        self.stream = sys.stderr
+        super().emit(record)
+
+
+def show_library_messages() -> None:
+    """The package's log records of level INFO and above on stderr, once per process (the
+    library logs through ``logging.getLogger(__name__)`` and prints nothing itself)."""
+    package = logging.getLogger("cleanmap_train")
+    if not any(isinstance(h, _StderrHandler) for h in package.handlers):
+        package.addHandler(_StderrHandler())
+        package.setLevel(logging.INFO)
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
+    show_library_messages()
     args = build_parser(command_named(argv)).parse_args(argv)
     try:
         return int(args.func(args) or 0)

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import logging
 import math
 import resource
 import shutil
@@ -40,6 +41,8 @@ from .samples import EpochSampler, InstructionCollator, training_sets
 from .trackers import MetricsLog, flat_config, tracker_init_kwargs
 
 SUMMARY_NAME = "train_summary.json"
+
+log = logging.getLogger(__name__)
 
 
 @dataclass
@@ -227,8 +230,8 @@ class _Run:
             return None
         summary = json.loads(summary_path.read_text())
         if self.is_main:
-            print(f"{self.out}: the run is already complete ({self.state.global_step}/{self.total_steps} steps); "
-                  f"kept {final} and {SUMMARY_NAME} as they are")
+            log.warning("%s: the run is already complete (%d/%d steps); kept %s and %s as they are",
+                        self.out, self.state.global_step, self.total_steps, final, SUMMARY_NAME)
         last_log = summary.get("last_log", {})
         eval_metrics = {k: v for k, v in last_log.items() if k.startswith("eval_")}
         return TrainResult(self.out, final, self.state.global_step, self.total_steps, last_log, eval_metrics, summary)

@@ -42,7 +42,7 @@ def test_reproduce_refuses_an_earlier_run_unless_overwrite(osm_path, tmp_path, c
     assert (out / "table.json").read_text() == table
     (out / "table.json").write_text("{}")
     assert main([*args, "--overwrite"]) == 0
-    assert "--overwrite: deleted the earlier contents" in capsys.readouterr().out
+    assert "--overwrite: deleted the earlier contents" in capsys.readouterr().err
     assert json.loads((out / "table.json").read_text()) == json.loads(table)  # same seed, same table
 
 

@@ -65,7 +65,7 @@ def test_overwrite_replaces_the_earlier_run_and_says_so(tmp_path, recipe_file, c
     out = tmp_path / "run"
     _earlier_run(out)
     assert main(["train", "--config", str(recipe_file(max_steps=2)), "--overwrite"]) == 0
-    printed = capsys.readouterr().out
+    printed = capsys.readouterr().err
     assert f"--overwrite: deleted the earlier contents of {out} (final/, metrics.jsonl, train_summary.json)" in printed
     assert [r["step"] for r in read_metrics(out / "metrics.jsonl")] == [1, 2]  # only the new run's lines
     assert json.loads((out / "train_summary.json").read_text())["steps"] == 2
