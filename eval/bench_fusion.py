@@ -11,7 +11,10 @@ link area holds the requested number of points. Timed:
 1. points per link area ``N`` (all 5 maps together): ICP of every map onto the prior (with the
    default subsample of 1,000 points per map, and on all points), DBSCAN fusion of the aligned
    points plus the prior's, and the whole ``fuse_link_area`` (select, align, fuse, update);
-2. link areas ``1 .. 1000`` of 10,000 points each, fused in parallel processes (one per core).
+2. link areas ``1 .. 1000`` of 10,000 points each, fused on the fusion engine
+   (``cleanmap_train.fusion.engine.run_areas``, as ``cleanmap fusion run``): Ray tasks on a local
+   Ray of ``--workers`` CPUs (``--engine serial``: one after another in this process).
+   ``eval/bench_fusion_ray.py`` compares the engines at 10^3 and 10^4 small link areas.
 
 The growth exponent is the slope of log(time) against log(size). Also checks the target:
 a link area with 5 local maps of 10,000 points each fuses in under 1 second. Prints a table and
@@ -22,11 +25,10 @@ from __future__ import annotations
 
 import argparse
 import json
-import multiprocessing as mp
 import os
 import platform
 import time
-from concurrent.futures import ProcessPoolExecutor
+from contextlib import nullcontext
 from pathlib import Path
 
 import numpy as np
@@ -43,6 +45,7 @@ from cleanmap_train.fusion import (
     lane_target,
 )
 from cleanmap_train.fusion.dbscan_fusion import PRIOR_SOURCE
+from cleanmap_train.fusion.engine import ray_session, run_areas
 from cleanmap_train.fusion.geometry import resample_polyline
 from cleanmap_train.fusion.icp import apply_transform, rigid_transform
 from cleanmap_train.fusion.maps import lane_points
@@ -126,18 +129,23 @@ def _one_area(args):
     return time.perf_counter() - t0
 
 
-def bench_areas(prior, gt, counts, n_points, workers):
+def bench_areas(prior, gt, counts, n_points, workers, engine="ray"):
     rows = []
-    with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as ex:
-        list(ex.map(_one_area, [(prior, gt, 1000, 0)] * workers))  # warm the workers (imports)
+    kw = {"engine": engine}  # the ray rows run on the session opened below
+    with ray_session(num_cpus=workers) if engine == "ray" else nullcontext():
+        run_areas(_one_area, [(prior, gt, 1000, 0)] * workers, ids=["warm"] * workers, **kw)  # workers up
         for n in counts:
             t0 = time.perf_counter()
-            per = list(ex.map(_one_area, [(prior, gt, n_points, s) for s in range(n)], chunksize=max(1, n // (4 * workers))))
+            out = run_areas(_one_area, [(prior, gt, n_points, s) for s in range(n)], ids=[str(s) for s in range(n)], **kw)
             wall = time.perf_counter() - t0
+            failed = [o.failure_json() for o in out if not o.ok]
+            if failed:
+                raise RuntimeError(f"{len(failed)} link areas failed, first: {failed[0]}")
+            per = [o.result for o in out]
             rows.append({"link_areas": n, "wall_s": wall, "mean_area_s": float(np.mean(per)),
                          "areas_per_s": n / wall})
             print(f"{n:>5d} link areas x {n_points:,d} pts  wall {wall:8.2f} s  "
-                  f"mean per area {np.mean(per):.3f} s  {n / wall:7.1f} areas/s ({workers} processes)", flush=True)
+                  f"mean per area {np.mean(per):.3f} s  {n / wall:7.1f} areas/s ({engine}, {workers} CPUs)", flush=True)
     return rows
 
 
@@ -150,7 +158,8 @@ def exponent(x, y) -> float:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="sizes 1e3..1e5 points and 1..100 link areas")
-    ap.add_argument("--workers", type=int, default=os.cpu_count() or 1)
+    ap.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="CPUs of the local Ray")
+    ap.add_argument("--engine", choices=("ray", "serial"), default="ray", help="engine of the link-area rows")
     ap.add_argument("--repeat", type=int, default=1, help="best of this many runs per size")
     ap.add_argument("--out", type=Path, default=ROOT / "eval" / "results" / "bench_fusion.json")
     args = ap.parse_args(argv)
@@ -172,8 +181,8 @@ def main(argv=None) -> int:
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     print(f"target: 5 local maps x 10,000 points fuse in {t_target:.3f} s wall, {c_target:.3f} s CPU (best of 5, "
           f"load average {load:.1f} on {os.cpu_count()} cores): {'PASS' if ok else 'FAIL'} (< 1 s wall)")
-    print(f"== link areas ({args.workers} processes)")
-    area_rows = bench_areas(prior, gt, counts, 10_000, args.workers)
+    print(f"== link areas ({args.engine}, {args.workers} CPUs)")
+    area_rows = bench_areas(prior, gt, counts, 10_000, args.workers, args.engine)
     exp_areas = exponent([r["link_areas"] for r in area_rows], [r["wall_s"] for r in area_rows])
     print(f"growth exponent (wall ~ link_areas^k): {exp_areas:.2f}")
     args.out.parent.mkdir(parents=True, exist_ok=True)
@@ -183,7 +192,7 @@ def main(argv=None) -> int:
         "points": pts_rows, "points_exponents": exps,
         "target_5x10000_fuse_s": t_target, "target_5x10000_fuse_cpu_s": c_target, "target_met": ok,
         "load_average_at_target": load,
-        "link_areas": area_rows, "link_areas_exponent": exp_areas, "workers": args.workers,
+        "link_areas": area_rows, "link_areas_exponent": exp_areas, "workers": args.workers, "engine": args.engine,
     }, indent=1))
     print(f"wrote {args.out}")
     return 0

@@ -10,7 +10,8 @@ error, and every other area still runs; both engines run the same per-area wrapp
 
 The Ray engine sends the areas in batches (a few per task, so that task overhead stays small next
 to the fusion work) and keeps at most a few batches per CPU in flight. A batch whose task dies
-(a worker crash, after Ray's own retries) marks each of its areas failed. ``fn`` and the areas
+(a worker crash, after Ray's own retries, or ``fn`` that a worker cannot import) marks each of
+its areas failed with the cause. ``fn`` and the areas
 must be picklable, and every node of a cluster needs ``cleanmap_train`` installed.
 
 Ray is an optional extra, ``pip install 'cleanmap_train[ray]'``, imported only here and only by
@@ -20,6 +21,7 @@ the Ray engine.
 from __future__ import annotations
 
 import math
+import re
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -114,6 +116,12 @@ def batch_size(n_areas: int, n_cpus: int) -> int:
     return max(1, min(MAX_BATCH, math.ceil(n_areas / (4 * IN_FLIGHT_PER_CPU * max(n_cpus, 1)))))
 
 
+def _cause(error: Exception) -> str:
+    """The last line of a Ray error (its cause, e.g. ``ModuleNotFoundError: ...``), colours removed."""
+    lines = [ln.strip() for ln in re.sub(r"\x1b\[[0-9;]*m", "", str(error)).splitlines() if ln.strip()]
+    return lines[-1] if lines else ""
+
+
 def _run_ray(fn, items: list[tuple[str, Any]], address, num_cpus, size: int | None) -> list[AreaOutcome]:
     with ray_session(address, num_cpus) as ray:
         cpus = int(ray.cluster_resources().get("CPU", 1))
@@ -133,7 +141,7 @@ def _run_ray(fn, items: list[tuple[str, Any]], address, num_cpus, size: int | No
             try:
                 out[b] = ray.get(ref)
             except ray.exceptions.RayError as e:
-                msg = f"{type(e).__name__}: {str(e).strip().splitlines()[0] if str(e).strip() else ''}"
+                msg = f"{type(e).__name__}: {_cause(e)}"
                 out[b] = [AreaOutcome(area_id, error=msg) for area_id, _ in batches[b]]
         return [o for batch in out for o in batch]
 

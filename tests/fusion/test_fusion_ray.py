@@ -80,3 +80,14 @@ def test_cli_run_with_the_ray_engine_writes_what_serial_writes(osm_path, tmp_pat
     assert r["link_areas"] == s["link_areas"] and np.isfinite(r["link_areas"][areas[0].id]["metrics"]["ame"])
     assert (tmp_path / "ray.geojson").read_text() == (tmp_path / "serial.geojson").read_text()
     assert ray.is_initialized()  # the CLI ran on the module's session and left it open
+
+
+def test_a_function_the_workers_cannot_import_fails_each_area_with_the_cause(tmp_path, monkeypatch):
+    (tmp_path / "hidden_area_fn.py").write_text("def fuse(area):\n    return area\n")
+    monkeypatch.syspath_prepend(str(tmp_path))  # this process only: the Ray workers do not see it
+    import hidden_area_fn
+
+    out = run_areas(hidden_area_fn.fuse, [1, 2, 3], ids=["a", "b", "c"], engine="ray", batch=2)
+    assert [o.area_id for o in out] == ["a", "b", "c"] and not any(o.ok for o in out)
+    for o in out:
+        assert o.error.startswith("RayTaskError") and o.error.endswith("No module named 'hidden_area_fn'"), o.error
