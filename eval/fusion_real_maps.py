@@ -38,6 +38,7 @@ from cleanmap_train.fusion import (
     reproduce,
     write_lanelet2,
 )
+from cleanmap_train.fusion.engine import ENGINES
 from cleanmap_train.fusion.statistics import format_interval
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -95,7 +96,9 @@ def main(argv=None) -> int:
                     help=".osm files or folders to search (default: fixtures/real_maps)")
     ap.add_argument("--seeds", type=int, default=10)
     ap.add_argument("--link-areas", type=int, default=6)
-    ap.add_argument("--workers", type=int, default=1)
+    ap.add_argument("--engine", choices=ENGINES, default="serial",
+                    help="where the link areas are fused: serial, or ray (cleanmap_train[ray])")
+    ap.add_argument("--ray-address", default=None, help="a Ray cluster (default: a local Ray)")
     ap.add_argument("--out", type=Path, default=ROOT / "eval" / "results" / "fusion_real_maps")
     args = ap.parse_args(argv)
     maps = osm_files(args.maps)
@@ -108,8 +111,8 @@ def main(argv=None) -> int:
         trips.append((key, rt))
         t0 = time.perf_counter()
         try:
-            t = reproduce(path, args.out / key, seeds=args.seeds, n_link_areas=args.link_areas, workers=args.workers,
-                          plots=True)
+            t = reproduce(path, args.out / key, seeds=args.seeds, n_link_areas=args.link_areas, engine=args.engine,
+                          address=args.ray_address, plots=True)
         except MapError as e:
             summary["maps"][key] = {"round_trip": rt, "error": str(e)}
             print(f"   no table: {e}")

@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from ..config import ConfigError, apply_overrides, from_dict, load_yaml, to_dict
+from ..fusion.engine import ENGINES
 
 #: The repository root of an editable install (cleanmap_train/demo/config.py -> ../../).
 REPO_ROOT = Path(__file__).resolve().parents[2]
@@ -151,13 +152,15 @@ class FusionSettings:
     n_link_areas: int = 6                # as the paper
     maps_per_area: int = 5               # local maps (traversals) per link area
     images_per_map: int = 10             # images per traversal, each rendered and scored by the model
-    workers: int = 1                     # processes that fuse link areas (confidences are drawn first)
+    engine: str = "serial"               # where link areas are fused: serial, or ray (a local Ray; confidences are drawn first)
     reference: bool = True               # also run the idealised SimulatedConfidence for comparison
 
     def __post_init__(self):
-        for name in ("n_link_areas", "maps_per_area", "images_per_map", "workers"):
+        for name in ("n_link_areas", "maps_per_area", "images_per_map"):
             if getattr(self, name) < 1:
                 raise ValueError(f"fusion.{name} must be >= 1, got {getattr(self, name)}")
+        if self.engine not in ENGINES:
+            raise ValueError(f"fusion.engine must be one of {list(ENGINES)}, got {self.engine!r}")
 
 
 @dataclass

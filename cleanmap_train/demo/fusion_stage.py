@@ -90,7 +90,7 @@ def stage_fusion(ctx: StageContext) -> dict:
     map_path = resolve_path(s.map)
     source = ModelConfidence(open_scorer(ctx), recipe_image_size(ctx.config), keep_examples=s.maps_per_area)
     kwargs = {"seed": s.seed, "n_link_areas": s.n_link_areas, "maps_per_area": s.maps_per_area,
-              "images_per_map": s.images_per_map, "workers": s.workers}
+              "images_per_map": s.images_per_map, "engine": s.engine}
     n_img = s.n_link_areas * s.maps_per_area * s.images_per_map
     ctx.say(f"rendering and scoring up to {n_img} images ({s.n_link_areas} link areas x {s.maps_per_area} "
             f"traversals x {s.images_per_map} images), then ICP + DBSCAN for every policy")

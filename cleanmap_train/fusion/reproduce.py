@@ -170,7 +170,7 @@ def fuse_units(units: list[tuple[int, LinkArea]], config: ReproduceConfig, *, en
 
 
 def reproduce(map_path, out_dir, *, seed: int = 0, seeds: int = 1, n_link_areas: int = 6, maps_per_area: int = 5,
-              confidence_source: ConfidenceSource | None = None, images_per_map: int = 10, workers: int = 1,
+              confidence_source: ConfidenceSource | None = None, images_per_map: int = 10,
               config: ReproduceConfig | None = None, plots: bool = True, engine: str = "serial",
               address: str | None = None, num_cpus: int | None = None) -> dict:
     """Run the protocol for seeds ``seed .. seed + seeds - 1`` and write the outputs under ``out_dir``;
@@ -180,7 +180,7 @@ def reproduce(map_path, out_dir, *, seed: int = 0, seeds: int = 1, n_link_areas:
     Every seed's link areas are simulated first, in this process (so a model-backed source is
     never copied to a worker), then all (seed, link area) units are fused on ``engine``
     (:func:`.engine.run_areas`: ``serial``, or ``ray`` at ``address`` or on a local Ray of
-    ``num_cpus`` CPUs); ``workers > 1`` with the serial engine is a local Ray of ``workers`` CPUs.
+    ``num_cpus`` CPUs).
     """
     config = config or ReproduceConfig()
     for p in config.policies:
@@ -189,10 +189,6 @@ def reproduce(map_path, out_dir, *, seed: int = 0, seeds: int = 1, n_link_areas:
         raise ValueError(f"seeds must be >= 1, got {seeds}")
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    if workers < 1:
-        raise ValueError(f"workers must be >= 1, got {workers}")
-    if workers > 1 and engine == "serial":
-        engine, num_cpus = "ray", workers
     lmap, search = find_map_link_areas(map_path, n_link_areas, config)
     units: list[tuple[int, LinkArea]] = []
     for s in range(seed, seed + seeds):
