@@ -2,33 +2,39 @@
 VENV   ?= .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.cleanmap-installed
+DEV    := $(VENV)/.cleanmap-dev-installed
 export WANDB_MODE ?= offline
 export HF_HUB_OFFLINE ?= 1
 
 .PHONY: demo test bench lint clean-venv
 
+# the package and what it needs to run (the demo); the test and benchmark tools on top
 $(STAMP): pyproject.toml constraints.txt
 	test -x $(PY) || python3 -m venv $(VENV)
 	$(PY) -m pip install -q -c constraints.txt torch torchvision
-	$(PY) -m pip install -q -c constraints.txt -e '.[dev]'
+	$(PY) -m pip install -q -c constraints.txt -e .
 	touch $(STAMP)
+
+$(DEV): $(STAMP)
+	$(PY) -m pip install -q -c constraints.txt -e '.[dev]'
+	touch $(DEV)
 
 ## the main job on the embedded default: data -> train -> score -> alignment -> fusion
 demo: $(STAMP)
 	$(VENV)/bin/cleanmap demo --out runs/demo
 
 ## the full test suite (a few minutes on 2 cores)
-test: $(STAMP)
+test: $(DEV)
 	$(PY) -m pytest -q tests
 
 ## benchmark scripts under eval/ (print tables, write JSON to eval/results/)
-bench: $(STAMP)
+bench: $(DEV)
 	$(PY) eval/bench_synth.py
 	$(PY) eval/bench_fusion.py
 	$(PY) eval/bench_scoring.py
 	@echo "deployment forms: $(PY) eval/bench_deploy.py --student STUDENT_DIR (needs a distilled student)"
 
-lint: $(STAMP)
+lint: $(DEV)
 	$(VENV)/bin/ruff check cleanmap_train tests eval
 
 clean-venv:
