@@ -31,6 +31,7 @@ def register(sub) -> None:
 
 
 def run_train(args) -> int:
+    from ..distributed import is_main_process
     from ..locks import OutputRefused, locked_output
     from ..train import load_recipe, train
     from ..train.checkpoint import resolve_resume
@@ -59,16 +60,16 @@ def run_train(args) -> int:
     except FileNotFoundError as e:
         raise UsageError(str(e)) from None
     try:
-        with locked_output(out, is_main=_is_main_process(),
+        with locked_output(out, is_main=is_main_process(),
                            prepare=lambda: _claim_output_dir(out, args.resume is not None, args.overwrite)):
             result = train(recipe, resume=args.resume)
     except OutputRefused as e:
-        if not _is_main_process():  # the main process says why
+        if not is_main_process():  # the main process says why
             return 2
         raise UsageError(str(e)) from None
     # anything else raised in training (a ValueError deep in a model, a bad dataset) is no usage
     # error: it propagates with its traceback; a ConfigError (e.g. a wrong distill.teacher) exits 2
-    if not _is_main_process():  # one report per run, from the main process
+    if not is_main_process():  # one report per run, from the main process
         return 0
     s = result.summary
     print(f"trained {result.global_step}/{result.total_steps} steps on {recipe.data.path}: "
@@ -80,13 +81,6 @@ def run_train(args) -> int:
         print(held_out_report(result.eval_metrics))
     print(f"model: {result.final_dir}")
     return 0
-
-
-def _is_main_process() -> bool:
-    """True on the main process (see :func:`cleanmap_train.distributed.is_main_process`)."""
-    from ..distributed import is_main_process
-
-    return is_main_process()
 
 
 def _claim_output_dir(out: Path, resume: bool, overwrite: bool) -> None:
