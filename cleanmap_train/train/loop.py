@@ -24,7 +24,6 @@ import math
 import resource
 import shutil
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import torch
@@ -48,27 +47,14 @@ from .kinds import MLLM_KIND, get_kind
 from .optim import build_optimizer, build_scheduler
 from .pretrain import run_stage
 from .recipe import TrainRecipe, expand_tasks
+from .result import SUMMARY_NAME, TrainResult
 from .samples import EpochSampler, InstructionCollator, training_sets
 from .trackers import MetricsLog, flat_config, tracker_init_kwargs
 
-SUMMARY_NAME = "train_summary.json"
 #: How long the processes a run started wait for each other (the tower stage runs on one of them).
 STAGE_WAIT = datetime.timedelta(hours=24)
 
 log = logging.getLogger(__name__)
-
-
-@dataclass
-class TrainResult:
-    """What a run did: where it wrote, how far it got, how fast, and its last metrics."""
-
-    output_dir: Path
-    final_dir: Path
-    global_step: int
-    total_steps: int
-    last_log: dict = field(default_factory=dict)
-    eval_metrics: dict = field(default_factory=dict)
-    summary: dict = field(default_factory=dict)
 
 
 def resolve_mixed_precision(name: str) -> str:

@@ -3,9 +3,10 @@
 :func:`train_in_processes` writes the recipe (with ``run.processes: N``) beside the run, starts
 N processes through torch's launcher (:func:`cleanmap_train.distributed.launch_processes`: one
 intra-op thread each, idle OpenMP threads sleep) that run ``python -m
-cleanmap_train.train.processes --recipe FILE``, waits for them, and reads their result back from
-the output directory (``train_summary.json``, ``final/``). Each process trains with
-:func:`cleanmap_train.train.loop.train_split_process`: accelerate splits every batch of
+cleanmap_train.train.split_process --recipe FILE``, waits for them, and reads their result back
+from the output directory (``train_summary.json``, ``final/``). Each process trains with
+:func:`cleanmap_train.train.loop.train_split_process` (:mod:`.split_process` is their entry point;
+this module does not import the loop, which imports it): accelerate splits every batch of
 ``run.batch_size`` examples over the processes (process p takes the p-th slice of the batch one
 process would take) and DDP averages their gradients over gloo, with the loss normalised by the
 answer tokens of the whole batch, so a step is the one-process step up to the order of float
@@ -18,28 +19,26 @@ The caller (``cleanmap train``) holds the output's lock; the processes take none
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import json
 import os
-import sys
 from pathlib import Path
 
 from ..config import save_yaml
 from ..distributed import launch_processes
+from .result import SUMMARY_NAME, TrainResult
 
 #: The recipe the started processes read, in the output directory while they run.
 RECIPE_NAME = ".processes-recipe.yaml"
-MODULE = "cleanmap_train.train.processes"
+#: The module the started processes run (``python -m``).
+MODULE = "cleanmap_train.train.split_process"
 
 
 def train_in_processes(recipe, resume, n: int):
-    """Train ``recipe`` in ``n`` processes started here; their :class:`~.loop.TrainResult`.
+    """Train ``recipe`` in ``n`` processes started here; their :class:`~.result.TrainResult`.
 
     Raises ``RuntimeError`` when a process fails (its traceback is on stderr above).
     """
-    from .loop import SUMMARY_NAME, TrainResult
-
     out = Path(recipe.run.output_dir)
     out.mkdir(parents=True, exist_ok=True)
     worker = dataclasses.replace(recipe, run=dataclasses.replace(recipe.run, processes=n))
@@ -60,21 +59,3 @@ def train_in_processes(recipe, resume, n: int):
     last_log = summary.get("last_log", {})
     return TrainResult(out, out / "final", summary["global_step"], summary["total_steps"], last_log,
                        {k: v for k, v in last_log.items() if k.startswith("eval_")}, summary)
-
-
-def _main(argv: list[str]) -> int:
-    from .loop import train_split_process
-    from .recipe import load_recipe
-
-    p = argparse.ArgumentParser(prog=f"python -m {MODULE}", description="one of the processes of a training run "
-                                "that started them (train.processes.train_in_processes)")
-    p.add_argument("--recipe", required=True, type=Path)
-    p.add_argument("--resume", default=None, help="'true' (the latest checkpoint) or a checkpoint path")
-    args = p.parse_args(argv)
-    resume = True if args.resume == "true" else args.resume
-    train_split_process(load_recipe(args.recipe), resume=resume)
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(_main(sys.argv[1:]))
