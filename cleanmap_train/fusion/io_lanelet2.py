@@ -11,7 +11,8 @@ their ids, ``type`` and ``subtype``; ways that continue each other are joined (:
 What this module does that the library does not: before loading, one pass over the XML checks
 what ``lanelet2`` accepts silently or reports only as text (a node without a valid latitude, a
 non-finite or absurd coordinate in any axis: ``lat``/``lon``, ``ele``, ``local_x``/``local_y``,
-``x``/``y``; a way of a selected type that references a missing node or has one node) and raises
+``x``/``y``; a node, way or relation id defined twice; a way of a selected type that references a
+missing node or has one node) and raises
 :class:`MapError` naming the file and the element; it finds the map-derived origin; and it records
 which nodes carry an ``ele`` tag (the library reads a missing elevation as 0).
 
@@ -108,6 +109,14 @@ def _id(text, path: Path, what: str) -> int:
         raise MapError(f"{path}: {what} has a non-integer id {text!r}") from None
 
 
+def _defined_once(seen: set[int], eid: int, path: Path, kind: str) -> None:
+    """Record element ``eid`` of ``kind``; one defined twice is an error (``lanelet2`` keeps one of
+    the definitions without a word: a node may then lie kilometres from where its ways lead)."""
+    if eid in seen:
+        raise MapError(f"{path}: {kind} {eid} is defined twice; an OSM id names one {kind}")
+    seen.add(eid)
+
+
 def scan_osm(path, line_types: tuple[str, ...] = ()) -> OsmScan:
     """Check the XML and collect what :func:`read_lanelet2` needs besides the library (see above)."""
     path = Path(path)
@@ -122,8 +131,10 @@ def scan_osm(path, line_types: tuple[str, ...] = ()) -> OsmScan:
     latlon: dict[int, tuple[float, float]] = {}
     with_ele: set[int] = set()
     max_id = 0
+    defined: dict[str, set[int]] = {"node": set(), "way": set(), "relation": set()}
     for n in root.iter("node"):
         nid = _id(n.get("id"), path, "a node")
+        _defined_once(defined["node"], nid, path, "node")
         max_id = max(max_id, abs(nid))
         if n.get("action") == "delete":
             continue
@@ -159,6 +170,7 @@ def scan_osm(path, line_types: tuple[str, ...] = ()) -> OsmScan:
     broken: dict[tuple[str, int], str] = {}
     for w in root.iter("way"):
         wid = _id(w.get("id"), path, "a way")
+        _defined_once(defined["way"], wid, path, "way")
         max_id = max(max_id, abs(wid))
         if w.get("action") == "delete":
             continue
@@ -177,6 +189,7 @@ def scan_osm(path, line_types: tuple[str, ...] = ()) -> OsmScan:
     relations = {}
     for r in root.iter("relation"):
         rid = _id(r.get("id"), path, "a relation")
+        _defined_once(defined["relation"], rid, path, "relation")
         max_id = max(max_id, abs(rid))
         if r.get("action") != "delete":
             typ = next((t.get("v") for t in r.iter("tag") if t.get("k") == "type"), "")

@@ -144,3 +144,22 @@ def test_a_run_killed_while_writing_the_osm_leaves_no_map_that_looks_complete(os
               "--out", str(tmp_path / "upd.geojson")])
     assert sorted(p.name for p in tmp_path.iterdir()) == ["local.geojson"]
     assert upd.write_lanelet2  # the module stays importable for the next run
+
+
+def test_a_node_defined_twice_is_refused_naming_the_file_and_the_node(tmp_path, capsys):
+    """lanelet2 keeps one of the two definitions silently: here the second lies 11 km north."""
+    text = _small_osm().replace("</osm>", "<node id='2' lat='49.1' lon='8.4'/></osm>")
+    path = tmp_path / "twice.osm"
+    path.write_text(text)
+    with pytest.raises(MapError) as err:
+        read_lanelet2(path)
+    assert str(err.value) == f"{path}: node 2 is defined twice; an OSM id names one node"
+    out = tmp_path / "upd.geojson"
+    assert main(["fusion", "run", "--prior", str(path), "--local-maps", str(tmp_path / "local.geojson"),
+                 "--out", str(out)]) == 2
+    assert capsys.readouterr().err == f"cleanmap fusion: error: {path}: node 2 is defined twice; an OSM id names one node\n"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["twice.osm"]
+    way = tmp_path / "way.osm"
+    way.write_text(_small_osm().replace("</osm>", "<way id='100'><nd ref='1'/><nd ref='2'/></way></osm>"))
+    with pytest.raises(MapError, match="way 100 is defined twice"):
+        read_lanelet2(way)
