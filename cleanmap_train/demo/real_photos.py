@@ -38,7 +38,7 @@ from ..streams import stream
 from .config import RealPhotoSettings, resolve_path
 from .real_ordering import MEASURES, Copy, ordering_report, row_measures
 from .runner import StageContext
-from .stages import open_scorer
+from .scorer import open_scorer
 
 REAL_SCORES, DEGRADED_SCORES = "scores/real.jsonl", "scores/real_degraded.jsonl"
 REPORT_DIR = "real_photos"

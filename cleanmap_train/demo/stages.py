@@ -25,10 +25,10 @@ from ..factors import FACTOR_KEYS, FACTOR_SETS, VISIBILITY_KEY
 from ..jsonl import read_jsonl
 from .config import DemoConfig, resolve_path
 from .runner import StageContext
+from .scorer import MODEL_DIR, open_scorer
 from .table1 import table1_document, table1_rows
 
 TRAIN_DIR, HELDOUT_DIR = "data/train", "data/heldout"
-MODEL_DIR = "model"
 HELDOUT_SCORES = "scores/heldout.jsonl"
 HELDOUT_SCORES_RAW = "scores/heldout_raw_c_l.jsonl"  # the same model with the paper's raw-logit C_L
 SETTINGS_NAME = "demo_settings.json"
@@ -77,16 +77,6 @@ def trained_factor_set(config: DemoConfig) -> str | tuple[str, ...]:
 
 def factor_set_json(factor_set) -> str | list[str]:
     return factor_set if isinstance(factor_set, str) else list(factor_set)
-
-
-def open_scorer(ctx: StageContext, **overrides):
-    """The exported scorer of this run (``model/``), with the demo's batch size (and ``overrides``
-    of its stored scoring config, e.g. ``lane_clarity_logit="raw"``)."""
-    from ..scoring import Scorer, ScoringConfig
-
-    d = ctx.path(MODEL_DIR)
-    config = ScoringConfig.for_directory(d, batch_size=ctx.config.score.batch_size, **overrides)
-    return Scorer.from_pretrained(d, config=config)
 
 
 # ----------------------------------------------------------------------------- stages
