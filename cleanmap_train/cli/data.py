@@ -7,16 +7,12 @@ Thin wrappers over :mod:`cleanmap_train.data`; every dataset is written with
 from __future__ import annotations
 
 import argparse
-import shlex
-import shutil
 import sys
 import time
 from pathlib import Path
 
-from .. import atomic
 from ..data.conditions import CONDITIONS, DEFAULT_MIX, MIXES
-
-_DATASET_MARKERS = ("dataset_info.json", "state.json")
+from .data_output import command_line, prepare_out, save_dataset
 
 
 def _positive(text: str) -> int:
@@ -104,40 +100,6 @@ def register(sub) -> None:
     register_lane_imports(dsub)
 
 
-# --------------------------------------------------------------------------- helpers
-def _prepare_out(out: Path, overwrite: bool) -> None:
-    """Refuse to write into a non-empty folder unless it is a dataset and --overwrite is given."""
-    from . import UsageError
-
-    if out.exists() and not out.is_dir():
-        raise UsageError(f"--out {out}: exists and is not a directory")
-    if out.is_dir() and any(out.iterdir()):
-        if not overwrite:
-            raise UsageError(f"--out {out}: directory is not empty (use --overwrite to replace a dataset)")
-        if not any((out / m).exists() for m in _DATASET_MARKERS):
-            raise UsageError(f"--out {out}: --overwrite only replaces a saved dataset; this folder is not one")
-        shutil.rmtree(out)
-
-
-def _command_line(argv_tail: str) -> str:
-    return "cleanmap data " + argv_tail
-
-
-def _save(ds, out: Path, *, kind: str, command: str, parameters: dict) -> None:
-    from ..data.cards import dataset_card
-    from ..data.labels import histogram_table
-
-    ds.save_to_disk(str(out))
-    atomic.write_text(out / "README.md", dataset_card(ds, kind=kind, command=command, parameters=parameters))
-    print(f"wrote {len(ds)} rows to {out} (dataset card: {out / 'README.md'})")
-    print("label histogram (counts of each value 0..10, nulls; label-derived GCS/DPCS bins):")
-    print(histogram_table(ds))
-
-
-def _quoted(parts: list[str]) -> str:
-    return " ".join(shlex.quote(str(p)) for p in parts)
-
-
 # --------------------------------------------------------------------------- commands
 def run_synth(args) -> int:
     from ..config import ConfigError, from_dict, load_yaml
@@ -154,16 +116,16 @@ def run_synth(args) -> int:
         cfg = from_dict(SynthConfig, data, source=str(args.config) if args.config else "command line")
     except ConfigError as e:
         raise UsageError(str(e)) from None
-    _prepare_out(args.out, args.overwrite)
+    prepare_out(args.out, args.overwrite)
     t0 = time.perf_counter()
     ds = generate_from_config(cfg)
     seconds = time.perf_counter() - t0
     conds = list(cfg.conditions or CONDITIONS)
-    cmd = _command_line(_quoted(["synth", "--out", args.out, "--n", cfg.n, "--seed", cfg.seed,
-                                 "--image-size", cfg.image_size, "--mix", cfg.mix, "--conditions", *conds]))
-    _save(ds, args.out, kind="synthetic", command=cmd,
-          parameters={"n": cfg.n, "seed": cfg.seed, "image_size": cfg.image_size, "mix": cfg.mix,
-                      "conditions": " ".join(conds)})
+    cmd = command_line(["synth", "--out", args.out, "--n", cfg.n, "--seed", cfg.seed,
+                        "--image-size", cfg.image_size, "--mix", cfg.mix, "--conditions", *conds])
+    save_dataset(ds, args.out, kind="synthetic", command=cmd,
+                 parameters={"n": cfg.n, "seed": cfg.seed, "image_size": cfg.image_size, "mix": cfg.mix,
+                             "conditions": " ".join(conds)})
     print(f"generated in {seconds:.1f} s ({1000 * seconds / cfg.n:.1f} ms per image)")
     return 0
 
@@ -174,16 +136,16 @@ def run_degrade(args) -> int:
 
     try:
         pairs = pair_images_and_masks(args.images, args.masks)
-        _prepare_out(args.out, args.overwrite)
+        prepare_out(args.out, args.overwrite)
         ds = degrade_photos(pairs, args.n_per_image, args.seed, args.conditions, args.image_size, mix=args.mix)
     except (PhotoError, ValueError) as e:
         raise UsageError(str(e)) from None
-    cmd = _command_line(_quoted(["degrade", "--images", args.images, "--masks", args.masks, "--out", args.out,
-                                 "--n-per-image", args.n_per_image, "--seed", args.seed, "--mix", args.mix]))
-    _save(ds, args.out, kind="degraded", command=cmd,
-          parameters={"photos": len(pairs), "n_per_image": args.n_per_image, "seed": args.seed, "mix": args.mix,
-                      "image_size": args.image_size or "original",
-                      "conditions": " ".join(args.conditions or CONDITIONS)})
+    cmd = command_line(["degrade", "--images", args.images, "--masks", args.masks, "--out", args.out,
+                        "--n-per-image", args.n_per_image, "--seed", args.seed, "--mix", args.mix])
+    save_dataset(ds, args.out, kind="degraded", command=cmd,
+                 parameters={"photos": len(pairs), "n_per_image": args.n_per_image, "seed": args.seed,
+                             "mix": args.mix, "image_size": args.image_size or "original",
+                             "conditions": " ".join(args.conditions or CONDITIONS)})
     return 0
 
 
@@ -202,7 +164,7 @@ def run_import(args) -> int:
         hint = "; nothing was written" + (" (use --skip-invalid to import the valid rows)" if e.row_level else "")
         raise UsageError(f"{last}{hint}" if len(e.problems) == 1 else
                          f"{last}; {len(e.problems)} bad rows{hint}") from None
-    _prepare_out(args.out, args.overwrite)
+    prepare_out(args.out, args.overwrite)
     args.out.mkdir(parents=True, exist_ok=True)
     if result.rejected:
         write_rejected(result.rejected, args.out / "rejected.jsonl")
@@ -211,12 +173,12 @@ def run_import(args) -> int:
     if not result.rows:
         raise UsageError(f"{args.annotations}: no valid rows to import (see {args.out / 'rejected.jsonl'})")
     ds = rows_to_dataset(result.rows)
-    cmd = _command_line(_quoted(["import", "--annotations", args.annotations, "--images-root", args.images_root,
-                                 "--out", args.out] + (["--skip-invalid"] if args.skip_invalid else [])
-                                + (["--allow-absolute-paths"] if args.allow_absolute_paths else [])))
-    _save(ds, args.out, kind="fleet", command=cmd,
-          parameters={"annotations": args.annotations, "rows_read": result.n_read,
-                      "rows_imported": len(result.rows), "rows_rejected": len(result.rejected)})
+    cmd = command_line(["import", "--annotations", args.annotations, "--images-root", args.images_root,
+                        "--out", args.out] + (["--skip-invalid"] if args.skip_invalid else [])
+                       + (["--allow-absolute-paths"] if args.allow_absolute_paths else []))
+    save_dataset(ds, args.out, kind="fleet", command=cmd,
+                 parameters={"annotations": args.annotations, "rows_read": result.n_read,
+                             "rows_imported": len(result.rows), "rows_rejected": len(result.rejected)})
     return 0
 
 

@@ -52,14 +52,14 @@ def _output_flags(parser, *, max_rows: bool = True) -> None:
 def _finish(rows: list[dict], args, *, what: str, argv: list, parameters: dict) -> int:
     from ..data.synth import rows_to_dataset
     from . import UsageError
-    from .data import _command_line, _prepare_out, _quoted, _save
+    from .data_output import command_line, prepare_out, save_dataset
 
     if not rows:
         raise UsageError(f"no photos to import from {what}")
-    _prepare_out(args.out, args.overwrite)
+    prepare_out(args.out, args.overwrite)
     flags = [x for k, v in (("--max-rows", getattr(args, "max_rows", None)),) if v is not None for x in (k, v)]
-    _save(rows_to_dataset(rows), args.out, kind="lanes",
-          command=_command_line(_quoted([*argv, "--out", args.out, *flags])), parameters=parameters)
+    save_dataset(rows_to_dataset(rows), args.out, kind="lanes",
+                 command=command_line([*argv, "--out", args.out, *flags]), parameters=parameters)
     return 0
 
 
