@@ -26,6 +26,7 @@ line of the road (``complete`` is false: CULane draws at most four lanes, TuSimp
 from __future__ import annotations
 
 import json
+import math
 import re
 from collections.abc import Iterable, Sequence
 from pathlib import Path
@@ -91,9 +92,18 @@ def lane_row(image_path: Path, row_id: str, lines: Sequence[Sequence[tuple[float
 
 
 # --------------------------------------------------------------------------- TuSimple
+def _number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
 def read_tusimple_labels(path: str | Path) -> list[tuple[str, list[list[tuple[float, float]]]]]:
     """``(raw_file, lanes as (x, y) pixel points)`` per line of a TuSimple label file; a bad line
     is a :class:`LaneLabelError` naming ``path:line``."""
+    return [(raw, lanes) for _, (raw, lanes) in _numbered_labels(path)]
+
+
+def _numbered_labels(path: str | Path) -> list[tuple[int, tuple[str, list[list[tuple[float, float]]]]]]:
+    """``(line number, (raw_file, lanes))`` per label line of ``path`` (blank lines skipped)."""
     p = Path(path)
     out = []
     for n, text in enumerate(read_text_lines(p), 1):
@@ -109,25 +119,38 @@ def read_tusimple_labels(path: str | Path) -> list[tuple[str, list[list[tuple[fl
         ys, lanes, raw = obj["h_samples"], obj["lanes"], obj["raw_file"]
         if not isinstance(raw, str) or not raw:
             raise LaneLabelError(f"{where}: raw_file must be a non-empty path")
-        numbers = isinstance(ys, list) and all(isinstance(y, (int, float)) for y in ys)
+        numbers = isinstance(ys, list) and all(_number(y) for y in ys)
         if not numbers or not isinstance(lanes, list):
             raise LaneLabelError(f"{where}: h_samples must be a list of numbers and lanes a list of lists")
+        if (bad := next((y for y in ys if not math.isfinite(y)), None)) is not None:
+            raise LaneLabelError(f"{where}: h_samples holds {bad!r}; every y must be a finite number")
         pts_all = []
         for k, xs in enumerate(lanes):
-            if not isinstance(xs, list) or len(xs) != len(ys) or not all(isinstance(x, (int, float)) for x in xs):
+            if not isinstance(xs, list) or len(xs) != len(ys) or not all(_number(x) for x in xs):
                 raise LaneLabelError(f"{where}: lane {k} must hold one x per h_sample ({len(ys)}), "
                                      f"{TUSIMPLE_NO_POINT} where it has no point")
+            # NaN or Infinity (which Python's JSON parser reads) would fall outside the image and
+            # the lane would vanish without a word
+            if (i := next((i for i, x in enumerate(xs) if not math.isfinite(x)), None)) is not None:
+                raise LaneLabelError(f"{where}: lane {k} has x={xs[i]!r} at h_sample {ys[i]}; an x must be a "
+                                     f"finite number ({TUSIMPLE_NO_POINT} where the lane has no point)")
             pts_all.append([(float(x), float(y)) for x, y in zip(xs, ys, strict=True) if x != TUSIMPLE_NO_POINT])
-        out.append((raw, pts_all))
+        out.append((n, (raw, pts_all)))
     return out
 
 
 def import_tusimple(label_files: Sequence[str | Path], root: str | Path, *, max_rows: int | None = None) -> list[dict]:
     """Rows of the photos of TuSimple ``label_files`` (paths relative to ``root``); ids are the
-    ``raw_file`` paths. Errors name the label file and line."""
+    ``raw_file`` paths, so a ``raw_file`` given twice (in one file or two) is an error. Errors
+    name the label file and line."""
     rows = []
+    first: dict[str, str] = {}
     for lf in label_files:
-        for n, (raw, lanes) in enumerate(read_tusimple_labels(lf), 1):
+        for n, (raw, lanes) in _numbered_labels(lf):
+            if raw in first:
+                raise LaneLabelError(f"{lf}:{n}: raw_file {raw!r} is already labelled at {first[raw]}; "
+                                     "a photo is one row (its id)")
+            first[raw] = f"{lf}:{n}"
             try:
                 image = inside(root, raw, what="raw_file")
             except PathOutsideRoot as e:
@@ -200,7 +223,13 @@ def read_culane_categories(split_dir: str | Path) -> dict[str, str]:
 def import_culane(root: str | Path, images: Sequence[str], *, categories: dict[str, str] | None = None,
                   where: str = "image list") -> list[dict]:
     """Rows of the CULane photos ``images`` (paths relative to ``root``, each with its
-    ``.lines.txt`` beside it; none = no lane), ``condition`` from ``categories`` where given."""
+    ``.lines.txt`` beside it; none = no lane), ``condition`` from ``categories`` where given.
+    The paths are the ids: one listed twice is a :class:`LaneLabelError`."""
+    first: dict[str, int] = {}
+    for n, rel in enumerate(images, 1):  # before any image is read: the path is the row's id
+        if rel in first:
+            raise LaneLabelError(f"{where} entry {n}: {rel} is already entry {first[rel]}; a photo is one row")
+        first[rel] = n
     rows = []
     for n, rel in enumerate(images, 1):
         try:

@@ -172,3 +172,41 @@ def test_cli_import_lane_masks_and_tusimple(tmp_path, tusimple_root):
     assert main(["data", "import-tusimple", "--labels", str(tusimple_root / "label_data_0530.json"), "--root",
                  str(tusimple_root), "--out", str(out2), "--max-rows", "1"]) == 0
     assert datasets.load_from_disk(str(out2))["id"] == ["clips/0530/0/20.jpg"]
+
+
+def test_tusimple_duplicate_raw_file_and_non_finite_x_are_refused_with_file_and_line(tmp_path, tusimple_root, capsys):
+    """Two lines with one raw_file would be two rows with one id (which `data validate` rejects); a
+    NaN or Infinity x (which Python's JSON parser reads) would drop its lane without a word."""
+    lines = (tusimple_root / "label_data_0530.json").read_text().splitlines()
+    labels = tmp_path / "label.json"
+    labels.write_text(lines[0] + "\n\n" + lines[1] + "\n" + lines[0] + "\n")
+    out = tmp_path / "out"
+    cmd = ["data", "import-tusimple", "--labels", str(labels), "--root", str(tusimple_root), "--out", str(out)]
+    assert main(cmd) == 2
+    assert capsys.readouterr().err == (f"cleanmap data: error: {labels}:4: raw_file 'clips/0530/0/20.jpg' is already "
+                                       f"labelled at {labels}:1; a photo is one row (its id); nothing was written\n")
+    assert not out.exists()
+    other = tmp_path / "label_b.json"  # the same photo in a second label file
+    other.write_text(lines[0] + "\n")
+    with pytest.raises(LaneLabelError, match=rf"label_b.json:1: raw_file 'clips/0530/0/20.jpg' is already labelled "
+                                             rf"at {tusimple_root}/label_data_0530.json:1"):
+        import_tusimple([tusimple_root / "label_data_0530.json", other], tusimple_root)
+    for bad in ("NaN", "Infinity", "-Infinity", "1e999"):
+        obj = json.loads(lines[0])
+        k = next(i for i, x in enumerate(obj["lanes"][1]) if x != -2)
+        text = json.dumps(obj).replace("[" + ", ".join(map(str, obj["lanes"][1])) + "]",
+                                       "[" + ", ".join(map(str, obj["lanes"][1][:k] + [bad] + obj["lanes"][1][k + 1:]))
+                                       + "]", 1)
+        labels.write_text(lines[1] + "\n" + text + "\n")
+        assert main(cmd) == 2
+        err = capsys.readouterr().err
+        assert err.startswith(f"cleanmap data: error: {labels}:2: lane 1 has x=") and err.count("\n") == 1, err
+        assert f"at h_sample {obj['h_samples'][k]}; an x must be a finite number (-2 where the lane has no point)" in err
+        assert not out.exists()
+
+
+def test_culane_image_listed_twice_is_refused(tmp_path):
+    from cleanmap_train.data.lane_importers import import_culane
+
+    with pytest.raises(LaneLabelError, match=r"^list.txt entry 3: a/1.jpg is already entry 1; a photo is one row$"):
+        import_culane(tmp_path, ["a/1.jpg", "a/2.jpg", "a/1.jpg"], where="list.txt")
