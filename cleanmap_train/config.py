@@ -3,6 +3,11 @@
 Every component (vision tower, projector, LLM + LoRA, data, optimisation, scoring, fusion) has
 one dataclass config. :func:`from_dict` builds it from plain data and fails on an unknown key
 or a wrong type with an error that names the dotted key (and the file, when one is given).
+
+A YAML file is untrusted input: :func:`parse_yaml`, the one reader of every YAML the package
+loads (recipes, configs, architecture files, overrides), refuses anchors and aliases, since
+1 KB of nested aliases expands to gigabytes, and an error quotes at most :data:`QUOTE_LIMIT`
+characters of a value (:func:`quote`).
 """
 
 from __future__ import annotations
@@ -21,8 +26,52 @@ from . import atomic
 T = TypeVar("T")
 
 
+#: The most characters of a value that a config error quotes.
+QUOTE_LIMIT = 300
+
+
 class ConfigError(ValueError):
     """A config value or key is wrong; the message names the dotted key and the source."""
+
+
+def quote(value: Any, limit: int = QUOTE_LIMIT) -> str:
+    """``repr(value)``, cut to ``limit`` characters: an error names a value, it does not print a file."""
+    text = repr(value)
+    return text if len(text) <= limit else f"{text[:limit]}... ({len(text)} characters)"
+
+
+class _AliasRefused(yaml.YAMLError):
+    def __init__(self, mark):
+        super().__init__()
+        self.line = mark.line + 1
+
+
+class _NoAliasLoader(yaml.SafeLoader):
+    """``yaml.safe_load``'s loader that refuses anchors and aliases (``&name``, ``*name``, ``<<:``)."""
+
+    def compose_node(self, parent, index):
+        event = self.peek_event()
+        if isinstance(event, yaml.AliasEvent) or getattr(event, "anchor", None) is not None:
+            raise _AliasRefused(event.start_mark)
+        return super().compose_node(parent, index)
+
+
+def parse_yaml(text: str, where: str) -> Any:
+    """``text`` parsed as YAML (safe types only, no anchors or aliases); ``ConfigError`` naming
+    ``where`` (and the line) otherwise."""
+    loader = _NoAliasLoader(text)
+    try:
+        return loader.get_single_data()
+    except _AliasRefused as e:
+        raise ConfigError(f"{where}: line {e.line}: YAML anchors and aliases (&name, *name) are not read; "
+                          "write the value out") from None
+    except yaml.YAMLError as e:
+        message = str(e)
+        if len(message) > QUOTE_LIMIT:
+            message = f"{message[:QUOTE_LIMIT]}... ({len(message)} characters)"
+        raise ConfigError(f"{where}: not valid YAML: {message}") from None
+    finally:
+        loader.dispose()
 
 
 def _type_name(tp) -> str:
@@ -44,10 +93,10 @@ def _convert(value: Any, tp: Any, where: str) -> Any:
                 return _convert(value, arg, where)
             except ConfigError:
                 continue  # try the union's next member
-        raise ConfigError(f"{where}: {value!r} does not match {_type_name(tp)}")
+        raise ConfigError(f"{where}: {quote(value)} does not match {_type_name(tp)}")
     if origin is typing.Literal:
         if value not in args:
-            raise ConfigError(f"{where}: {value!r} is not one of {list(args)}")
+            raise ConfigError(f"{where}: {quote(value)} is not one of {list(args)}")
         return value
     if dataclasses.is_dataclass(tp):
         if isinstance(value, tp):
@@ -57,7 +106,7 @@ def _convert(value: Any, tp: Any, where: str) -> Any:
         return from_dict(tp, value, _prefix=where)
     if origin in (list, tuple):
         if not isinstance(value, (list, tuple)):
-            raise ConfigError(f"{where}: expected a list, got {type(value).__name__} {value!r}")
+            raise ConfigError(f"{where}: expected a list, got {type(value).__name__} {quote(value)}")
         if origin is tuple and len(args) == 2 and args[1] is Ellipsis:
             return tuple(_convert(v, args[0], f"{where}[{i}]") for i, v in enumerate(value))
         if origin is tuple and args:
@@ -74,26 +123,26 @@ def _convert(value: Any, tp: Any, where: str) -> Any:
         return {_convert(k, kt, f"{where}.{k}"): _convert(v, vt, f"{where}.{k}") for k, v in value.items()}
     if tp is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ConfigError(f"{where}: expected a number, got {type(value).__name__} {value!r}")
+            raise ConfigError(f"{where}: expected a number, got {type(value).__name__} {quote(value)}")
         return float(value)
     if tp is int:
         if isinstance(value, bool) or not isinstance(value, int):
-            raise ConfigError(f"{where}: expected an integer, got {type(value).__name__} {value!r}")
+            raise ConfigError(f"{where}: expected an integer, got {type(value).__name__} {quote(value)}")
         return value
     if tp is bool:
         if not isinstance(value, bool):
-            raise ConfigError(f"{where}: expected true/false, got {type(value).__name__} {value!r}")
+            raise ConfigError(f"{where}: expected true/false, got {type(value).__name__} {quote(value)}")
         return value
     if tp is str:
         if not isinstance(value, str):
-            raise ConfigError(f"{where}: expected a string, got {type(value).__name__} {value!r}")
+            raise ConfigError(f"{where}: expected a string, got {type(value).__name__} {quote(value)}")
         return value
     if tp is Path:
         if not isinstance(value, (str, Path)):
-            raise ConfigError(f"{where}: expected a path, got {type(value).__name__} {value!r}")
+            raise ConfigError(f"{where}: expected a path, got {type(value).__name__} {quote(value)}")
         return Path(value)
     if isinstance(tp, type) and not isinstance(value, tp):
-        raise ConfigError(f"{where}: expected {tp.__name__}, got {type(value).__name__} {value!r}")
+        raise ConfigError(f"{where}: expected {tp.__name__}, got {type(value).__name__} {quote(value)}")
     return value
 
 
@@ -145,8 +194,8 @@ def parse_override(text: str) -> tuple[list[str], Any]:
     """``"optim.lr=3e-4"`` -> (["optim", "lr"], 3e-4); the value is parsed as YAML."""
     key, sep, raw = text.partition("=")
     if not sep or not key.strip():
-        raise ConfigError(f"override {text!r}: expected dotted.key=value")
-    return key.strip().split("."), yaml.safe_load(raw) if raw.strip() else ""
+        raise ConfigError(f"override {quote(text)}: expected dotted.key=value")
+    return key.strip().split("."), parse_yaml(raw, f"override {quote(text)}") if raw.strip() else ""
 
 
 def apply_overrides(data: dict, overrides: list[str]) -> dict:
@@ -166,7 +215,7 @@ def apply_overrides(data: dict, overrides: list[str]) -> dict:
             if nxt is None:
                 nxt = node[part] = {}
             if not isinstance(nxt, dict):
-                raise ConfigError(f"override {text!r}: {'.'.join(path[: i + 1])} is not a mapping")
+                raise ConfigError(f"override {quote(text)}: {'.'.join(path[: i + 1])} is not a mapping")
             node = nxt
         node[path[-1]] = value
     return out
@@ -185,10 +234,7 @@ def load_yaml(path: str | Path) -> dict:
     p = Path(path)
     if not p.is_file():
         raise ConfigError(f"{p}: no such config file")
-    try:
-        data = yaml.safe_load(p.read_text())
-    except yaml.YAMLError as e:
-        raise ConfigError(f"{p}: not valid YAML: {e}") from None
+    data = parse_yaml(p.read_text(), str(p))
     if data is None:
         data = {}
     if not isinstance(data, dict):
@@ -201,7 +247,15 @@ def load_config(cls: type[T], path: str | Path, overrides: list[str] | None = No
     return from_dict(cls, apply_overrides(load_yaml(path), overrides or []), source=str(path))
 
 
+class _NoAliasDumper(yaml.SafeDumper):
+    """``yaml.safe_dump``'s dumper writing a value seen twice out again (no ``&id001`` anchors,
+    which :func:`parse_yaml` refuses)."""
+
+    def ignore_aliases(self, data) -> bool:
+        return True
+
+
 def save_yaml(obj, path: str | Path) -> None:
     """Write a config dataclass (or a dict) as YAML, e.g. the resolved config beside a run."""
     data = to_dict(obj) if dataclasses.is_dataclass(obj) else obj
-    atomic.write_text(path, yaml.safe_dump(data, sort_keys=False))
+    atomic.write_text(path, yaml.dump(data, Dumper=_NoAliasDumper, sort_keys=False))

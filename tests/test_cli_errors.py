@@ -133,3 +133,14 @@ def test_score_config_error_of_the_loader_is_exit_2_and_any_other_propagates(sco
     monkeypatch.setitem(loaders._LOADERS, "test_type", internal)
     with pytest.raises(ValueError, match="size mismatch"):
         main(score_args)
+
+
+def test_data_synth_refuses_a_yaml_alias_bomb_in_one_line(tmp_path, capsys):
+    bomb = tmp_path / "bomb.yaml"  # 9 levels of 9 aliases: 1 KB that expands to 9 ** 9 leaves
+    bomb.write_text("a0: &a0 [x]\n" + "".join(f"a{k}: &a{k} [{', '.join([f'*a{k - 1}'] * 9)}]\n" for k in range(1, 10))
+                    + "n: *a9\n")
+    assert main(["data", "synth", "--config", str(bomb), "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == (f"cleanmap data: error: {bomb}: line 1: YAML anchors and aliases (&name, *name) are not read; "
+                   "write the value out")
+    assert not (tmp_path / "out").exists()

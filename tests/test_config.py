@@ -54,3 +54,45 @@ def test_file_errors_name_the_file(tmp_path):
         load_config(Recipe, p)
     with pytest.raises(ConfigError, match="expected dotted.key=value"):
         apply_overrides({}, ["novalue"])
+
+
+def _alias_bomb(levels: int = 9, width: int = 9) -> str:
+    """About 1 KB of YAML whose aliases expand to ``width ** levels`` leaves (9 ** 9: 387 million)."""
+    lines = ["a0: &a0 [x]"]
+    for k in range(1, levels + 1):
+        lines.append(f"a{k}: &a{k} [{', '.join([f'*a{k - 1}'] * width)}]")
+    return "\n".join(lines) + f"\nn: *a{levels}\n"
+
+
+def test_yaml_aliases_are_refused_naming_the_file_and_line(tmp_path):
+    p = tmp_path / "bomb.yaml"
+    p.write_text(_alias_bomb())
+    assert len(p.read_bytes()) < 1100
+    with pytest.raises(ConfigError) as err:
+        load_config(Recipe, p)
+    assert str(err.value) == (f"{p}: line 1: YAML anchors and aliases (&name, *name) are not read; "
+                              "write the value out")
+    p.write_text("name: x\nsteps: 3\ntags: *t\n")  # an alias alone (and a merge key) is refused too
+    with pytest.raises(ConfigError, match=r"line 3: YAML anchors and aliases"):
+        load_config(Recipe, p)
+    with pytest.raises(ConfigError, match=r"override 'tags=\[&t a, \*t\]': line 1: YAML anchors"):
+        apply_overrides({}, ["tags=[&t a, *t]"])
+
+
+def test_a_config_error_quotes_at_most_300_characters_of_a_value(tmp_path):
+    p = tmp_path / "long.yaml"
+    p.write_text("name: x\nsteps: " + "y" * 600_000 + "\n")
+    with pytest.raises(ConfigError) as err:
+        load_config(Recipe, p)
+    msg = str(err.value)
+    assert msg.startswith(f"{p}: steps: expected an integer, got str 'yyy")
+    assert msg.endswith("... (600002 characters)") and len(msg) < 300 + len(str(p)) + 80
+
+
+def test_save_yaml_writes_a_value_seen_twice_out_again(tmp_path):
+    from cleanmap_train.config import load_yaml, save_yaml
+
+    shared = [1, 2]
+    save_yaml({"a": shared, "b": shared}, tmp_path / "s.yaml")
+    assert "&" not in (tmp_path / "s.yaml").read_text()
+    assert load_yaml(tmp_path / "s.yaml") == {"a": [1, 2], "b": [1, 2]}

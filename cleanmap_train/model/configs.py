@@ -16,9 +16,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal, TypeVar
 
-import yaml
-
-from ..config import ConfigError, apply_overrides, from_dict, to_dict
+from ..config import ConfigError, apply_overrides, from_dict, parse_yaml, to_dict
 
 MODEL_TYPE = "cleanmap_mllm"
 CONFIG_DIR = Path(__file__).with_name("configs")
@@ -209,11 +207,14 @@ def available_architectures() -> list[str]:
 
 
 def _read_mapping(path: Path) -> dict:
-    try:
-        text = path.read_text()
-        data = json.loads(text) if path.suffix == ".json" else yaml.safe_load(text)
-    except (json.JSONDecodeError, yaml.YAMLError) as e:
-        raise ConfigError(f"{path}: not a valid architecture file: {e}") from None
+    text = path.read_text()
+    if path.suffix == ".json":
+        try:
+            data = json.loads(text)
+        except json.JSONDecodeError as e:
+            raise ConfigError(f"{path}: not a valid architecture file: {e}") from None
+    else:
+        data = parse_yaml(text, str(path))
     if not isinstance(data, dict):
         raise ConfigError(f"{path}: expected a mapping at the top level, got {type(data).__name__}")
     return data

@@ -24,6 +24,7 @@ from pathlib import Path
 import yaml
 
 from ..atomic import write_text
+from ..config import ConfigError, parse_yaml
 from ..factors import FACTORS, resolve_factor_set
 from ..jsonl import read_jsonl
 
@@ -66,10 +67,7 @@ def last_eval_metrics(metrics_path: Path) -> dict:
 
 
 def _read_yaml(path: Path) -> dict:
-    try:
-        data = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as e:
-        raise ValueError(f"{path}: not YAML: {e}") from None
+    data = parse_yaml(path.read_text(), str(path))  # a ConfigError, a ValueError
     return data if isinstance(data, dict) else {}
 
 
@@ -78,8 +76,8 @@ def _front_matter(card: Path) -> dict:
     if not text.startswith("---"):
         return {}
     try:
-        return yaml.safe_load(text.split("---", 2)[1]) or {}
-    except yaml.YAMLError:
+        return parse_yaml(text.split("---", 2)[1], str(card)) or {}
+    except ConfigError:  # a card without readable front matter is a card without provenance
         return {}
 
 
