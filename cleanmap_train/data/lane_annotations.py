@@ -23,7 +23,7 @@ label (:func:`~.visibility.tile_quality`, over all the lines' paint before any d
 the final image), averaged over the tiles of one line, give that line's own S_L; the line is
 visible when it is at least :data:`LINE_VISIBLE_MIN`. Synthetic lines come from
 the scene's geometry (:func:`~.scenes.line_markings`); real lines from instance masks or point
-lists (:func:`annotation_from_line_masks`), their paint found by :func:`~.photos.paint_mask`.
+lists (:func:`annotation_from_line_masks`), their paint found by :func:`~.paint.paint_mask`.
 """
 
 from __future__ import annotations
@@ -35,6 +35,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from .paint import MIN_PAINT_PIXELS, paint_mask
 from .scenes import MARKING_SHIFT, LineMarking, SceneParams, line_centre_points, line_markings
 from .visibility import MIN_LANE_PIXELS, measure_visibility, tile_quality, tile_size, tile_sums
 
@@ -262,12 +263,10 @@ def annotation_from_line_masks(image: np.ndarray, line_masks: Sequence[np.ndarra
 
     Sides: each line's near end is extrapolated to the bottom row; lines meeting it left of the
     image centre (the camera) are -1, -2 ... outwards, the others +1, +2 ... . Visible: the paint
-    inside the band (:func:`~.photos.paint_mask`) measured by :func:`line_visible` (no paint
+    inside the band (:func:`~.paint.paint_mask`) measured by :func:`line_visible` (no paint
     found: not visible). ``points`` (fractions, per line) default to :func:`mask_points`. Style,
     colour and the ego lane are not annotated (null); ``complete`` is False.
     """
-    from .photos import MIN_PAINT_PIXELS, paint_mask
-
     img = np.asarray(image)
     kept = [(k, np.asarray(m, bool)) for k, m in enumerate(line_masks) if np.asarray(m).any()]
     for k, m in kept:

@@ -5,14 +5,11 @@ images of rare conditions; this module makes the real half from public photos.
 Two kinds of mask are read (:data:`MASK_KINDS`):
 
 * ``lane``: lane annotations of public sets (TuSimple, CULane) mark the lane *curves*, through
-  the gaps between dashes, not the paint. :func:`paint_mask` keeps the pixels of the annotated
-  band that are actually paint: bright and thin (a white top-hat of the CIELAB lightness plus
-  yellowness along image rows, above ``PAINT_THRESHOLD``), in components of at least
-  ``MIN_PAINT_PIXELS``.
+  the gaps between dashes, not the paint. :func:`.paint.paint_mask` keeps the pixels of the
+  annotated band that are actually paint (bright and thin).
 * ``road``: a road-region mask (the vehicle's lane area, road surface, not paint; e.g. the
   Cracks-and-Potholes road masks). The paint lies inside the region and along its edges, so
-  :func:`road_paint_mask` applies the same bright-and-thin test within the region widened by
-  ``ROAD_BAND_FRACTION`` of the width.
+  :func:`.paint.road_paint_mask` applies the same bright-and-thin test within the widened region.
 
 The operators and the visibility label then work on that paint mask, as on synthetic scenes.
 The photo itself is taken as free of degradation: only what the operators add is labelled.
@@ -35,6 +32,7 @@ from .conditions import DEFAULT_MIX, check_conditions, check_mix, condition_cycl
 from .describe import describe_conditions
 from .frame import Frame, to_float, to_uint8
 from .images import load_image
+from .paint import MIN_PAINT_PIXELS, paint_mask, road_paint_mask
 from .scenes import AMBIENT
 from .schema import empty_row
 from .synth import apply_plan, check_seed, encode_png, image_rng, rows_to_dataset
@@ -47,23 +45,12 @@ DEGRADED_SOURCE_PREFIX = "degraded:"
 COPY_STREAM = "real_photo_copy"
 
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".webp")
-#: Top-hat response (L* units, + half the yellowness b*) above which a band pixel is paint.
-PAINT_THRESHOLD = 20.0
-#: Paint components smaller than this many pixels are dropped (texture speckle).
-MIN_PAINT_PIXELS = 20
 #: A "lane mask" marking more than this fraction of the image is rejected (not a lane mask).
 MAX_MASK_FRACTION = 0.25
 #: After resizing, a pixel is paint when at least this fraction of it was paint.
 RESIZED_PAINT_COVERAGE = 0.3
 #: What a mask marks: lane-line bands (``lane``) or the road region the paint lies in and along (``road``).
 MASK_KINDS = ("lane", "road")
-#: Lane bands are widened by this fraction of the width; the row top-hat is this wide (wider
-#: than paint, narrower than vehicles, at TuSimple / CULane resolutions); yellowness counts half.
-LANE_BAND_FRACTION, LANE_TOPHAT_FRACTION, LANE_YELLOW_WEIGHT = 0.015, 0.035, 0.5
-#: A road region is widened by this fraction of the width (its edge lines, a double centre
-#: line); the top-hat is wider (close-up survey cameras see paint up to ~5% of the width wide
-#: along a row); faded yellow paint differs from asphalt more in yellowness than in lightness.
-ROAD_BAND_FRACTION, ROAD_TOPHAT_FRACTION, ROAD_YELLOW_WEIGHT = 0.10, 0.10, 1.0
 #: A road mask marking less than this fraction of the image is rejected (a lane mask, or empty).
 MIN_ROAD_FRACTION = 0.02
 
@@ -109,57 +96,6 @@ def pair_images_and_masks(images_dir: str | Path, masks_dir: str | Path,
 
 def _read(path: Path, mode: str) -> np.ndarray:
     return np.array(load_image(path, mode=mode))
-
-
-def _odd(n: float) -> int:
-    return max(1, int(round(n)) | 1)
-
-
-def bright_thin_pixels(image: np.ndarray, region: np.ndarray, tophat_px: float,
-                       yellow_weight: float) -> np.ndarray:
-    """(H, W) bool: pixels of ``region`` that are brighter (CIELAB L*) and yellower (b*) than the
-    road on either side along their row (white top-hats ``tophat_px`` wide: L* units +
-    ``yellow_weight`` x b*, above ``PAINT_THRESHOLD``), in components of at least ``MIN_PAINT_PIXELS``."""
-    lab = cv2.cvtColor(image, cv2.COLOR_RGB2Lab)
-    row_kernel = np.ones((1, _odd(tophat_px)), np.uint8)
-    light = cv2.morphologyEx(lab[..., 0], cv2.MORPH_TOPHAT, row_kernel).astype(np.float32) * (100.0 / 255.0)
-    yellow = cv2.morphologyEx(lab[..., 2], cv2.MORPH_TOPHAT, row_kernel).astype(np.float32)
-    paint = region & (light + yellow_weight * yellow > PAINT_THRESHOLD)
-    # a 2x2 opening (drops 1-pixel lines and dots); OpenCV does not reflect the kernel in dilate, so
-    # MORPH_OPEN with an even kernel would shift the mask a pixel down-right: anchor each half instead
-    k2 = np.ones((2, 2), np.uint8)
-    paint = cv2.dilate(cv2.erode(paint.astype(np.uint8), k2, anchor=(0, 0)), k2, anchor=(1, 1)) > 0
-    n, labels, stats, _ = cv2.connectedComponentsWithStats(paint.astype(np.uint8), connectivity=8)
-    keep = np.zeros(n, bool)
-    keep[1:] = stats[1:, cv2.CC_STAT_AREA] >= MIN_PAINT_PIXELS
-    return keep[labels]
-
-
-def _widen(mask: np.ndarray, fraction: float) -> np.ndarray:
-    k = _odd(fraction * mask.shape[1])
-    return cv2.dilate(mask.astype(np.uint8), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k))) > 0
-
-
-def paint_mask(image: np.ndarray, lane_mask: np.ndarray) -> np.ndarray:
-    """(H, W) bool: the paint pixels inside (a slightly widened) annotated lane band.
-
-    ``image`` (H, W, 3) uint8 RGB, ``lane_mask`` (H, W) bool (lane-line bands)."""
-    w = lane_mask.shape[1]
-    return bright_thin_pixels(image, _widen(lane_mask, LANE_BAND_FRACTION), LANE_TOPHAT_FRACTION * w,
-                              LANE_YELLOW_WEIGHT)
-
-
-def road_search_region(road_mask: np.ndarray) -> np.ndarray:
-    """(H, W) bool: the road region widened by ``ROAD_BAND_FRACTION`` of the width, where its
-    paint is searched (the lines inside it and along its edges)."""
-    return _widen(road_mask, ROAD_BAND_FRACTION)
-
-
-def road_paint_mask(image: np.ndarray, road_mask: np.ndarray) -> np.ndarray:
-    """(H, W) bool: the paint pixels inside and along a road region (a subset of
-    :func:`road_search_region`). ``image`` (H, W, 3) uint8 RGB, ``road_mask`` (H, W) bool."""
-    w = road_mask.shape[1]
-    return bright_thin_pixels(image, road_search_region(road_mask), ROAD_TOPHAT_FRACTION * w, ROAD_YELLOW_WEIGHT)
 
 
 def read_mask(pair: PhotoPair, shape: tuple[int, int]) -> np.ndarray:

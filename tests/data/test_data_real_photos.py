@@ -14,16 +14,8 @@ from data_helpers import REAL
 from PIL import Image
 
 from cleanmap_train.data.images import ImageDecodeError
-from cleanmap_train.data.photos import (
-    MIN_PAINT_PIXELS,
-    PhotoError,
-    PhotoPair,
-    degrade_photos,
-    load_photo,
-    read_mask,
-    road_paint_mask,
-    road_search_region,
-)
+from cleanmap_train.data.paint import MIN_PAINT_PIXELS, road_paint_mask, road_search_region
+from cleanmap_train.data.photos import PhotoError, PhotoPair, degrade_photos, load_photo, read_mask
 from cleanmap_train.data.real_split import heldout_photos, load_real_split, training_photo_pairs
 from cleanmap_train.data.visibility import measure_visibility
 
