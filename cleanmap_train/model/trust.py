@@ -21,8 +21,15 @@ from ..config import ConfigError
 REMOTE_CODE_KEYS = ("auto_map", "custom_pipelines")
 #: Weight-file suffixes that are pickles (torch.save, pickle).
 PICKLE_SUFFIXES = (".bin", ".pt", ".pth", ".ckpt", ".pkl", ".pickle")
-#: A JSON file larger than this is not a config (nothing of ours is near it).
+#: A JSON file larger than this is not a config (nothing of ours is near it): a config larger than
+#: it cannot be checked and is refused; a larger data file (``tokenizer.json``) is not read here.
 MAX_CONFIG_BYTES = 16 * 1024 * 1024
+
+
+def is_config_file(path: Path) -> bool:
+    """Whether ``path`` is a config that transformers may read ``auto_map`` from: ``config.json``,
+    ``tokenizer_config.json``, ``preprocessor_config.json``, ``processor_config.json`` ..."""
+    return path.name.lower().endswith("config.json")
 
 
 class ModelDirectoryError(ConfigError):
@@ -53,8 +60,9 @@ def check_model_directory(directory: str | Path) -> None:
     """Refuse a model directory whose configs name custom code or that holds pickled weights.
 
     Raises:
-        UntrustedModelError: ``"{file}: names custom code (key 'auto_map') ..."`` or
-        ``"{file}: pickled weights ..."``.
+        UntrustedModelError: ``"{file}: names custom code (key 'auto_map') ..."``,
+        ``"{file}: pickled weights ..."`` or ``"{file}: N bytes, too large to check ..."`` (a config
+        over :data:`MAX_CONFIG_BYTES`).
     """
     d = Path(directory)
     if not d.is_dir():
@@ -63,7 +71,14 @@ def check_model_directory(directory: str | Path) -> None:
         if p.suffix.lower() in PICKLE_SUFFIXES and p.is_file():
             raise UntrustedModelError(f"{p}: pickled weights are not loaded (unpickling can run code); "
                                       "give the weights as safetensors")
-        if p.suffix.lower() == ".json" and p.is_file() and p.stat().st_size <= MAX_CONFIG_BYTES:
+        if p.suffix.lower() != ".json" or not p.is_file():
+            continue
+        size = p.stat().st_size
+        if size > MAX_CONFIG_BYTES:
+            if is_config_file(p):
+                raise UntrustedModelError(f"{p}: {size} bytes, too large to check for custom code (a config "
+                                          f"holds at most {MAX_CONFIG_BYTES} bytes)")
+        else:
             keys = remote_code_keys(p)
             if keys:
                 raise UntrustedModelError(f"{p}: names custom code (key {keys[0]!r}); a model directory's own "

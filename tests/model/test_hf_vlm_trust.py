@@ -74,3 +74,39 @@ def test_architecture_naming_a_local_directory_with_custom_code_is_refused(saved
         HFVLMModel.from_config(pretrained, init="pretrained")
     _one_line(e, path)
     assert not marker.exists()
+
+
+def _padded(cfg: dict, size: int) -> str:
+    """``cfg`` as JSON padded with spaces to ``size`` bytes (still valid JSON)."""
+    text = json.dumps(cfg)
+    return text[:-1] + " " * (size - len(text)) + "}"
+
+
+def test_a_config_too_large_to_check_is_refused_and_a_large_tokenizer_json_is_not(tmp_path):
+    from cleanmap_train.model.trust import MAX_CONFIG_BYTES, check_model_directory
+
+    d = tmp_path / "model"
+    d.mkdir()
+    (d / "tokenizer.json").write_text(_padded({"model": {}}, MAX_CONFIG_BYTES + 10))  # data, not a config
+    (d / "config.json").write_text(json.dumps({"model_type": "llama"}))
+    check_model_directory(d)
+    (d / "config.json").write_text(_padded({"model_type": "llama", "auto_map": AUTO_MAP}, MAX_CONFIG_BYTES + 1))
+    with pytest.raises(UntrustedModelError) as e:
+        check_model_directory(d)
+    assert str(e.value) == (f"{d / 'config.json'}: {MAX_CONFIG_BYTES + 1} bytes, too large to check for custom "
+                            f"code (a config holds at most {MAX_CONFIG_BYTES} bytes)")
+
+
+def test_saved_directory_with_a_padded_config_naming_custom_code_is_refused(saved, tmp_path):
+    import shutil
+
+    from cleanmap_train.model.trust import MAX_CONFIG_BYTES
+
+    _, root = saved
+    d = tmp_path / "saved"
+    shutil.copytree(root / "saved", d)
+    marker, path = _plant(d / "base", "config.json", tmp_path)
+    path.write_text(_padded(json.loads(path.read_text()), MAX_CONFIG_BYTES + 1))
+    with pytest.raises(UntrustedModelError, match=r"config.json: \d+ bytes, too large to check for custom code"):
+        HFVLMModel.from_pretrained(d)
+    assert not marker.exists()
