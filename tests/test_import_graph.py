@@ -1,7 +1,8 @@
 """The package's import graph, read from the source with ``ast`` (nothing is imported):
 
-* no cycle among ``cleanmap_train`` modules through module-level imports (those run when a
-  module is imported; a function-level import runs later and is not part of a cycle);
+* no cycle among ``cleanmap_train`` modules through any import, module-level or inside a
+  function: a lazy import that closes a loop still makes the two modules depend on each other
+  (each piece has one home, below the modules that use it);
 * nothing outside ``cleanmap_train.cli`` imports the CLI (the library does not depend on its
   front end); a ``__main__`` module is an entry point (``python -m``), not a library module, and
   no module imports one;
@@ -12,6 +13,7 @@
 from __future__ import annotations
 
 import ast
+import itertools
 from pathlib import Path
 
 import pytest
@@ -71,17 +73,26 @@ class _Imports(ast.NodeVisitor):
         self.importer = importer
         self.module_level: set[str] = set()
         self.function_level: set[str] = set()
+        #: imported module -> the first statement importing it: (line, "module level" or "in f()")
+        self.where: dict[str, tuple[int, str]] = {}
         self.depth = 0
+        self.functions: list[str] = []
 
     def _function(self, node):
         self.depth += 1
+        self.functions.append(getattr(node, "name", "<lambda>"))
         self.generic_visit(node)
+        self.functions.pop()
         self.depth -= 1
 
     visit_FunctionDef = visit_AsyncFunctionDef = visit_Lambda = _function
 
     def _import(self, node):
-        (self.function_level if self.depth else self.module_level).update(_targets(self.importer, node))
+        targets = _targets(self.importer, node)
+        (self.function_level if self.depth else self.module_level).update(targets)
+        place = f"in {self.functions[-1]}()" if self.functions else "module level"
+        for t in targets:
+            self.where.setdefault(t, (node.lineno, place))
 
     visit_Import = visit_ImportFrom = _import
 
@@ -132,9 +143,29 @@ def test_find_cycle_finds_one_and_only_one():
     assert find_cycle({"a": {"b", "c"}, "b": {"c"}, "c": set()}) is None
 
 
-def test_no_import_cycle_through_module_level_imports():
-    cycle = find_cycle({n: g.module_level for n, g in GRAPH.items()})
-    assert cycle is None, " -> ".join(cycle)
+def describe_cycle(cycle: list[str]) -> str:
+    """``a -> b (a.py:12, in f()) -> ...``: each step with the statement that makes it."""
+    steps = [cycle[0]]
+    for a, b in itertools.pairwise(cycle):
+        line, place = GRAPH[a].where[b]
+        steps.append(f"{b} ({MODULES[a].relative_to(ROOT.parent)}:{line}, {place})")
+    return " -> ".join(steps)
+
+
+def test_describe_cycle_names_each_import_statement():
+    recipe = GRAPH["cleanmap_train.train.recipe"]
+    line, place = recipe.where["cleanmap_train.config"]
+    assert place == "module level" and line > 0
+    assert GRAPH["cleanmap_train.scoring.loaders"].where["cleanmap_train.scoring.scorer"][1].startswith("in ")
+    text = describe_cycle(["cleanmap_train.train.recipe", "cleanmap_train.config"])
+    assert text == f"cleanmap_train.train.recipe -> cleanmap_train.config (cleanmap_train/train/recipe.py:{line}, module level)"
+
+
+def test_no_import_cycle_through_any_import():
+    """Function-level imports count: ``a`` importing ``b`` inside a function while ``b`` imports
+    ``a`` is still a circle (the shared piece belongs in one of them, or below both)."""
+    cycle = find_cycle({n: g.module_level | g.function_level for n, g in GRAPH.items()})
+    assert cycle is None, f"import cycle: {describe_cycle(cycle)}"
 
 
 @pytest.mark.parametrize("name", sorted(MODULES))
