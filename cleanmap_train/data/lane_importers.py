@@ -232,11 +232,13 @@ def import_culane(root: str | Path, images: Sequence[str], *, categories: dict[s
         first[rel] = n
     rows = []
     for n, rel in enumerate(images, 1):
-        try:
-            image = inside(root, rel, what="image")
+        entry = Path(rel)
+        try:  # the label file too: a .lines.txt linked out of the root is not read
+            image = inside(root, entry, what="image")
+            label = inside(root, entry.parent / f"{entry.stem}.lines.txt", what="label file")
         except PathOutsideRoot as e:
             raise LaneLabelError(f"{where} entry {n}: {e}") from None
-        lanes = read_culane_lines(image.with_suffix(".lines.txt"))
+        lanes = read_culane_lines(label)
         try:
             rows.append(lane_row(image, rel, lanes, CULANE_SOURCE, (categories or {}).get(rel)))
         except ImageDecodeError as e:

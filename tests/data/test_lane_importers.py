@@ -210,3 +210,21 @@ def test_culane_image_listed_twice_is_refused(tmp_path):
 
     with pytest.raises(LaneLabelError, match=r"^list.txt entry 3: a/1.jpg is already entry 1; a photo is one row$"):
         import_culane(tmp_path, ["a/1.jpg", "a/2.jpg", "a/1.jpg"], where="list.txt")
+
+
+@pytest.mark.parametrize("outside_text", ["root:x:0:0:root:/root:/bin/bash\n", "10 400 20 300\n30 400 40 300\n"])
+def test_a_culane_label_file_linked_out_of_the_root_is_refused_unread(tmp_path, outside_text):
+    from cleanmap_train.data.lane_importers import import_culane
+
+    root = tmp_path / "culane"
+    (root / CLIP).mkdir(parents=True)
+    shutil.copy(CULANE / CLIP / "01950.jpg", root / CLIP / "01950.jpg")
+    secret = tmp_path / "secret.txt"
+    secret.write_text(outside_text)
+    (root / CLIP / "01950.lines.txt").symlink_to(secret)
+    with pytest.raises(LaneLabelError) as err:
+        import_culane(root, [f"{CLIP}/01950.jpg"], where="list.txt")
+    assert str(err.value) == (f"list.txt entry 1: label file '{CLIP}/01950.lines.txt' leads outside {root} "
+                              f"(to {secret}); paths read from a file must stay inside their root")
+    (root / CLIP / "01950.lines.txt").unlink()  # no label at all is a photo without lanes
+    assert import_culane(root, [f"{CLIP}/01950.jpg"])[0]["id"] == f"{CLIP}/01950.jpg"
