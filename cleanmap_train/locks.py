@@ -28,6 +28,7 @@ import time
 from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import NamedTuple
 
 log = logging.getLogger(__name__)
 
@@ -342,3 +343,61 @@ def claim_output(path: Path, flag: str, *, overwrite: bool, keep: bool = False, 
     else:
         path.unlink()
     log.warning("--overwrite: deleted the earlier contents of %s (%s)", path, listing(held))
+
+
+class Output(NamedTuple):
+    """One path a command writes: the flag that names it and, where the user left the flag out,
+    how its default was made (``"OUT with .osm"``)."""
+
+    flag: str
+    path: Path
+    default: str | None = None
+
+    def named(self) -> str:
+        return f"{self.flag} {self.path}" + (f" (the default: {self.default})" if self.default else "")
+
+
+def _same_path(a: Path, b: Path) -> bool:
+    """``a`` and ``b`` are one file: the same inode where both exist (links included), else the
+    same resolved path."""
+    try:
+        return os.path.samefile(a, b)
+    except OSError:
+        return Path(a).resolve() == Path(b).resolve()
+
+
+def _inside(path: Path, folder: Path) -> bool:
+    return Path(folder).is_dir() and Path(path).resolve().is_relative_to(Path(folder).resolve())
+
+
+def claim_outputs(outputs: list[Output], inputs: list[tuple[str, Path | None]] = (), *, overwrite: bool,
+                  files: bool = False) -> None:
+    """:func:`claim_output` for every output of a command, each checked before any is deleted.
+
+    Refused (:class:`OutputRefused`, naming the flags and the path): an output that is one of
+    ``inputs`` (``(flag, path)``; None is skipped) or, for a folder, holds one; two outputs on one
+    path; with ``files``, an output that is a folder; and, without ``overwrite``, an output that
+    already holds something. With ``overwrite`` every output's earlier contents are deleted, so a
+    run that stops half-way leaves none of the earlier run's files beside its own.
+    """
+    outputs = [o._replace(path=Path(o.path)) for o in outputs]
+    for i, out in enumerate(outputs):
+        if files and out.path.is_dir():
+            raise OutputRefused(f"{out.named()} is a folder; it names a file to write")
+        for flag, given in inputs:
+            if given is None:
+                continue
+            if _same_path(out.path, Path(given)) or _inside(Path(given), out.path):
+                what = "is" if _same_path(out.path, Path(given)) else "holds"
+                raise OutputRefused(f"{out.named()} {what} the {flag} input {given}; writing it would destroy "
+                                    f"that input: give another {out.flag}")
+        for earlier in outputs[:i]:
+            if _same_path(out.path, earlier.path):
+                raise OutputRefused(f"{out.named()} is also {earlier.named()}; give each output its own path")
+    for out in outputs:
+        held = output_contents(out.path)
+        if held and not overwrite:
+            raise OutputRefused(f"{out.named()} already holds {listing(held)}; give --overwrite to replace it, "
+                                f"or another {out.flag}")
+    for out in outputs:
+        claim_output(out.path, out.flag, overwrite=overwrite)

@@ -52,7 +52,7 @@ def register(sub) -> None:
     r.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a config key")
     r.add_argument("--no-plots", action="store_true")
     r.add_argument("--overwrite", action="store_true", help="replace an --out directory that holds an earlier run")
-    r.set_defaults(func=_holding_out(run_reproduce))
+    r.set_defaults(func=_holding_out(run_reproduce, _reproduce_outputs))
 
     u = fsub.add_parser("run", help="fuse your own local maps into a prior map",
                         description="Select local maps by confidence, align them to the prior, fuse, update; "
@@ -80,8 +80,9 @@ def register(sub) -> None:
     _engine_flags(u)
     u.add_argument("--config", type=Path, help="YAML with FusionConfig keys")
     u.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a config key")
-    u.add_argument("--overwrite", action="store_true", help="replace an existing --out file")
-    u.set_defaults(func=_holding_out(run_fusion))
+    u.add_argument("--overwrite", action="store_true",
+                   help="replace the outputs of an earlier run (--out, the OSM and the report: all are deleted first)")
+    u.set_defaults(func=_holding_out(run_fusion, _run_outputs, files=True))
 
 
 def _engine_flags(p) -> None:
@@ -122,12 +123,15 @@ def _failed(failures: list[dict], n_areas: int, where) -> int:
     return 1
 
 
-def _holding_out(command):
+def _holding_out(command, outputs, *, files: bool = False):
     """``command(args)`` holding the lock of ``args.out`` (:mod:`cleanmap_train.locks`): a second
-    writer of the same output stops at once, naming the holder, and an output that holds an
-    earlier result is refused unless ``--overwrite``."""
+    writer of the same output stops at once, naming the holder. Every output the command writes
+    (``outputs(args)``) is checked first (:func:`cleanmap_train.locks.claim_outputs`): one that is
+    an input, or holds one, is refused, and so is one that holds an earlier result unless
+    ``--overwrite``, which deletes all of them before the run starts; with ``files``, each names a
+    file (a folder is refused)."""
     def run(args) -> int:
-        from ..locks import OutputLock, OutputRefused, claim_output
+        from ..locks import OutputLock, OutputRefused, claim_outputs
         from . import UsageError
 
         try:
@@ -136,13 +140,44 @@ def _holding_out(command):
             raise UsageError(str(e)) from None
         try:
             try:
-                claim_output(args.out, "--out", overwrite=args.overwrite)
+                claim_outputs(outputs(args), _inputs(args), overwrite=args.overwrite, files=files)
             except OutputRefused as e:
                 raise UsageError(str(e)) from None
             return command(args)
         finally:
             lock.release()
     return run
+
+
+def _inputs(args) -> list[tuple[str, Path | None]]:
+    """``(flag, path)`` of every file a fusion command reads."""
+    flags = ("--map", "--prior", "--local-maps", "--ground-truth", "--config")
+    return [(flag, getattr(args, flag[2:].replace("-", "_"), None)) for flag in flags]
+
+
+def _reproduce_outputs(args):
+    """``fusion reproduce`` writes into one folder, ``--out``."""
+    from ..locks import Output
+
+    return [Output("--out", args.out)]
+
+
+def _run_outputs(args):
+    """Every file ``fusion run`` writes: the GeoJSON, the Lanelet2 OSM (a Lanelet2 prior only) and
+    the report, the last two at their defaults beside ``--out`` where not given."""
+    from ..locks import Output
+    from . import UsageError
+
+    lanelet2 = args.prior.suffix.lower() == ".osm"
+    if args.out_osm and not lanelet2:
+        raise UsageError("--out-osm needs a Lanelet2 .osm prior")
+    outs = [Output("--out", args.out)]
+    if lanelet2:
+        outs.append(Output("--out-osm", args.out_osm) if args.out_osm
+                    else Output("--out-osm", args.out.with_suffix(".osm"), "--out with .osm"))
+    outs.append(Output("--report", args.report) if args.report
+                else Output("--report", args.out.with_suffix(".report.json"), "--out with .report.json"))
+    return outs
 
 
 def run_reproduce(args) -> int:
@@ -222,8 +257,6 @@ def run_fusion(args) -> int:
         gt = read_lane_map(args.ground_truth, frame).lanes if args.ground_truth else None
     except (MapError, ValueError) as e:
         raise UsageError(str(e)) from None
-    if args.out_osm and lmap is None:
-        raise UsageError("--out-osm needs a Lanelet2 .osm prior")
     try:
         fused = fuse_map(prior, local, policy, cfg, prior_area=prior_area, ground_truth=gt, margin=args.margin,
                          **engine)
@@ -248,10 +281,12 @@ def run_fusion(args) -> int:
               "prior_dropped": dropped, "prior_load_errors": lmap.load_errors if lmap is not None else [],
               "notes": dropped + list(fused.notes)}
     written = []
-    # each file atomically, the report last: a killed run leaves no cut-short file, and an updated map
-    # without its report (and the run's lock, OUT.lock) says the run did not finish
+    outputs = {o.flag: o.path for o in _run_outputs(args)}
+    # each file atomically, the report last, the earlier run's outputs all deleted before the run
+    # (_holding_out): a killed run leaves no cut-short file, and an updated map without its report
+    # (and the run's lock, OUT.lock) says the run did not finish
     if lmap is not None:
-        osm = args.out_osm or args.out.with_suffix(".osm")
+        osm = outputs["--out-osm"]
         try:
             w = write_lanelet2(osm, lmap, fused.changes)
         except MapError as e:
@@ -264,7 +299,7 @@ def run_fusion(args) -> int:
     write_lane_map(args.out, features=features, **geo)
     written.insert(0, f"{args.out} ({len(features)} lanes, "
                    + ("local metres" if args.local_metres or frame is None else "WGS84 lon/lat") + ")")
-    report_path = args.report or args.out.with_suffix(".report.json")
+    report_path = outputs["--report"]
     atomic.write_text(report_path, json.dumps(report, indent=1))
     for note in report["notes"]:
         print(f"note: {note}")
