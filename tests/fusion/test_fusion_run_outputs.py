@@ -103,3 +103,13 @@ def test_a_run_killed_after_overwrite_leaves_none_of_the_earlier_runs_files(osm_
     assert json.loads((tmp_path / "upd.report.json").read_text())["policy"] == "baseline"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["local.geojson", "upd.geojson", "upd.osm",
                                                           "upd.report.json"]
+
+
+def test_reproduce_refuses_an_out_folder_that_holds_its_map(tmp_path, capsys):
+    out = tmp_path / "runs"
+    out.mkdir()
+    (out / "m.osm").write_text(OSM)  # --overwrite would delete the folder's contents, the map with them
+    assert main(["fusion", "reproduce", "--map", str(out / "m.osm"), "--out", str(out), "--overwrite"]) == 2
+    assert capsys.readouterr().err == (f"cleanmap fusion: error: --out {out} holds the --map input {out / 'm.osm'}; "
+                                       "writing it would destroy that input: give another --out\n")
+    assert (out / "m.osm").read_text() == OSM
