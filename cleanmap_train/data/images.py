@@ -16,6 +16,11 @@ What a camera or a careless export hands over is decoded safely:
 * **16-bit images** (``I;16`` greyscale PNG or TIFF) are scaled to 8 bits (``round(v / 257)``);
   a plain ``convert("RGB")`` would clip every value above 255 to white. 32-bit integer images
   are read as 8 or 16 bits when their values fit, and refused otherwise, as are float images.
+  A large one is scaled and reduced in strips, so its peak is about its decoded size (a 355 KB
+  13000 x 13000 16-bit PNG: 0.38 GB, its decoded 0.34 GB and strips, instead of 2.3 GB);
+* **the decoded size is bounded** by PIL's own cap (``Image.MAX_IMAGE_PIXELS``: an image of more
+  than twice its 89 million pixels is refused before it is decoded), so no image decodes to more
+  than about 0.7 GB.
 """
 
 from __future__ import annotations
@@ -52,33 +57,47 @@ def _shrink(im: Image.Image, max_side: int | None) -> Image.Image:
     return im.resize((max(1, round(im.width * scale)), max(1, round(im.height * scale))), Image.BILINEAR)
 
 
-def _to_8bit(im: Image.Image, where: str) -> Image.Image:
-    """16- and 32-bit single-channel images as 8-bit ``L`` (values scaled, not clipped)."""
+def _full_scale(im: Image.Image, where: str) -> int | None:
+    """The value that stands for white in a 16- or 32-bit single-channel image (65535, or 255 for
+    a 32-bit image whose values fit 8 bits); None for the 8-bit modes. Refuses what does not fit."""
     if im.mode.startswith("I;16"):
-        full = 65535
-    elif im.mode == "I":
+        return 65535
+    if im.mode == "I":
         lo, hi = im.getextrema()
         if lo < 0 or hi > 65535:
             raise ImageDecodeError(f"{where}: cannot read image: 32-bit integer pixels from {lo} to {hi} "
                                    "(only 8- and 16-bit images are read)")
-        full = 255 if hi <= 255 else 65535
-    elif im.mode == "F":
+        return 255 if hi <= 255 else 65535
+    if im.mode == "F":
         raise ImageDecodeError(f"{where}: cannot read image: floating-point pixels (mode F); "
                                "give an 8- or 16-bit image")
-    else:
-        return im
+    return None
+
+
+def _scaled(im: Image.Image, full: int) -> Image.Image:
+    """A 16- or 32-bit single-channel image as 8-bit ``L``: ``round(v * 255 / full)``."""
     a = np.asarray(im).astype(np.uint32)
-    return Image.fromarray(((a * 255 + full // 2) // full).astype(np.uint8), mode="L")
+    a *= 255  # in place: one 32-bit copy of the image (or strip), not three
+    a += full // 2
+    a //= full
+    return Image.fromarray(a.astype(np.uint8), mode="L")
 
 
-def _reduce_bilevel(im: Image.Image, factor: int, rows: int = 256) -> Image.Image:
-    """``im.convert("L").reduce(factor)`` of a 1-bit image, in strips of ``rows`` output rows, so
-    that no full-size 8-bit copy is made (PIL cannot reduce mode ``1`` itself)."""
+def _to_8bit(im: Image.Image, where: str) -> Image.Image:
+    """16- and 32-bit single-channel images as 8-bit ``L`` (values scaled, not clipped)."""
+    full = _full_scale(im, where)
+    return im if full is None else _scaled(im, full)
+
+
+def _reduce_in_strips(im: Image.Image, factor: int, to_8bit, rows: int = 256) -> Image.Image:
+    """``to_8bit(im).reduce(factor)``, in strips of about ``rows`` rows, so that no full-size copy
+    is made: for a 1-bit image (PIL cannot reduce mode ``1``) and a 16-bit one (nor ``I;16``, and
+    its conversion to 8 bits would hold the full image four bytes a pixel, several times over)."""
     w, h = im.size
     out = Image.new("L", (-(-w // factor), -(-h // factor)))
-    step = factor * rows
+    step = factor * max(1, rows // factor)  # whole blocks of the reduction in each strip
     for y in range(0, h, step):
-        out.paste(im.crop((0, y, w, min(h, y + step))).convert("L").reduce(factor), (0, y // factor))
+        out.paste(to_8bit(im.crop((0, y, w, min(h, y + step)))).reduce(factor), (0, y // factor))
     return out
 
 
@@ -88,16 +107,20 @@ def _decode(im: Image.Image, where: str, mode: str, max_side: int | None) -> Ima
     if im.format == "JPEG" and max(im.size) > limit:
         im.draft(mode if mode in ("RGB", "L") else None, (limit, limit))  # a DCT scale >= the size asked
     im.load()
-    im = _to_8bit(im, where)
+    full = _full_scale(im, where)
     # with max_side: stay at or above it, the resize below gives it exactly; without: at most the limit
     factor = max(im.size) // max_side if max_side else -(-max(im.size) // limit)
     if factor >= 2:
         if im.mode == "P":  # a palette cannot be averaged: pick pixels, keep the palette
             im = im.resize((max(1, im.width // factor), max(1, im.height // factor)), Image.NEAREST)
         elif im.mode == "1":
-            im = _reduce_bilevel(im, factor)
+            im = _reduce_in_strips(im, factor, lambda strip: strip.convert("L"))
+        elif full is not None:
+            im = _reduce_in_strips(im, factor, lambda strip: _scaled(strip, full))
         else:
             im = im.reduce(factor)
+    elif full is not None:
+        im = _scaled(im, full)
     return _shrink(im.convert(mode), max_side)
 
 

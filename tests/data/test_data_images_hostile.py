@@ -1,4 +1,4 @@
-"""Hostile and broken images: a huge 1-bit PNG is reduced before conversion (bounded memory), a
+"""Hostile and broken images: huge 1-bit and 16-bit PNGs are reduced in strips (bounded memory), a
 16-bit PNG is scaled to 8 bits instead of clipped, links that lead nowhere become error rows."""
 
 import io
@@ -63,6 +63,34 @@ def test_a_huge_one_bit_png_is_reduced_before_it_is_converted(tmp_path):
     small = load_image(path, max_side=256)
     a = np.asarray(small)
     assert small.size == (256, 256) and a[:100].min() == 255 and a[-100:].max() == 0
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc/self/status")
+def test_a_huge_16_bit_png_is_scaled_and_reduced_in_strips(tmp_path):
+    path = tmp_path / "deep.png"
+    a = np.zeros((10000, 10000), np.uint16)
+    a[:5000] = 40000
+    Image.fromarray(a).save(path)
+    del a
+    assert path.stat().st_size < 400_000
+    size, mb = _peak(path, "load_image")
+    decoded_mb = 10000 * 10000 * 2 // 2**20  # 190 MB as I;16; one 32-bit copy of it alone is 381 MB
+    assert size == (3334, 3334)  # reduce(3): the first factor under DECODE_MAX_SIDE
+    assert mb < decoded_mb + 100, (mb, decoded_mb)  # was 1.7 GB: full-size uint32 copies before the reduction
+    rgb = np.asarray(load_image(path))
+    assert rgb[:1666].min() == rgb[:1666].max() == round(40000 / 257) and rgb[1667:].max() == 0
+
+
+def test_strips_give_what_one_reduction_of_the_whole_image_gives():
+    from cleanmap_train.data.images import _scaled, _shrink
+
+    rng = np.random.default_rng(0)
+    deep = Image.fromarray(rng.integers(0, 65536, (1003, 777), dtype=np.uint16))
+    assert deep.mode == "I;16"
+    b = io.BytesIO()
+    deep.save(b, "PNG")
+    want = _shrink(_scaled(deep, 65535).reduce(9), 111)  # the whole image scaled to 8 bits, reduced, resized
+    assert np.array_equal(np.asarray(load_image(b.getvalue(), mode="L", max_side=111)), np.asarray(want))
 
 
 def test_a_large_jpeg_is_decoded_at_a_reduced_scale(tmp_path):
