@@ -53,6 +53,7 @@ from .vision import (
     torch_dtype,
     tower_geometry,
     tower_tokens,
+    weights_provenance,
 )
 
 Init = Literal["random", "pretrained"]
@@ -251,6 +252,9 @@ class CleanMapModel(nn.Module):
         self.tokenizer.save_pretrained(str(d / "tokenizer"))
         data = self.config.to_dict()
         data["weights"] = dict(weights, init=self.init)
+        if self.init == "pretrained" and self.config.vision.pretrained_package:
+            # where the tower's weights came from (package, version, licence): the model card names it
+            data["weights"]["vision_tower_source"] = weights_provenance(self.config.vision)
         atomic.write_json(d / CONFIG_NAME, data)
         return d
 
@@ -351,7 +355,7 @@ class CleanMapModel(nn.Module):
         p = next(self.vision_tower.parameters())
         # a frozen tower runs without autograd; the tower-pretraining stage unfreezes it for a while
         with torch.set_grad_enabled(torch.is_grad_enabled() and p.requires_grad):
-            tokens = tower_tokens(self.vision_tower, pixel_values.to(device=p.device, dtype=p.dtype))
+            tokens = tower_tokens(self.vision_tower, pixel_values.to(device=p.device, dtype=p.dtype), self.config.vision)
             merged = merge_adjacent_tokens(tokens, self.config.vision.merge_tokens)  # (B, N/4, 4C)
         return self.projector(merged)
 

@@ -15,11 +15,13 @@ from pathlib import Path
 
 import timm
 import torch
+import torch.nn.functional as F
 from PIL import Image
 from timm.layers import resample_abs_pos_embed
 from torch import nn
 
 from .configs import VisionConfig
+from .packaged_weights import convert_keys, find_package_weights
 
 
 def torch_dtype(name: str) -> torch.dtype:
@@ -27,29 +29,27 @@ def torch_dtype(name: str) -> torch.dtype:
 
 
 def create_tower(cfg: VisionConfig, pretrained: bool) -> nn.Module:
-    """A timm tower without classifier head; random init or a strict load of ``pretrained_path``.
+    """A timm tower without classifier head; random init or a strict load of the pretrained weights
+    (``vision.pretrained_path``, or the file that ``vision.pretrained_package`` ships).
 
-    Missing or unexpected keys raise ``ValueError`` naming the file; nothing is downloaded.
+    The file's keys are converted from ``vision.weights_format`` to timm's names, ``drop_keys``
+    removed, and everything else must match: missing, unexpected or misshapen tensors raise
+    ``ValueError`` naming the file; nothing is downloaded.
     """
     kwargs = dict(cfg.timm_kwargs, num_classes=0)
     if not pretrained:
         tower = timm.create_model(cfg.model_name, pretrained=False, **kwargs)
     else:
-        if not cfg.pretrained_path:
-            raise ValueError("init='pretrained' needs vision.pretrained_path (a local weights file) or init_from "
-                             "(a model directory, e.g. from `cleanmap model import-minigptv2`); "
-                             "use init='random' for an explicitly random tower")
-        path = Path(cfg.pretrained_path)
-        if not path.is_file():
-            raise FileNotFoundError(f"vision.pretrained_path {path}: no such file")
+        path = pretrained_weights_file(cfg)
         try:
             state = timm.models.load_state_dict(str(path), weights_only=True)  # never unpickle
         except Exception as e:  # corrupt or foreign file
-            raise ValueError(f"vision.pretrained_path {path}: cannot read weights: {e}") from None
+            raise ValueError(f"vision weights {path}: cannot read weights: {e}") from None
+        with torch.device("meta"):  # the target's structure and grid, without allocating a tower
+            ref = timm.create_model(cfg.model_name, pretrained=False, **kwargs)
+        state = convert_keys(cfg.weights_format, state, ref, f"vision weights {path}")
         state = {k: v for k, v in state.items() if not any(k.startswith(p) for p in cfg.drop_keys)}
         if not cfg.pos_embed_antialias and "pos_embed" in state:
-            with torch.device("meta"):  # the target grid, without allocating a tower
-                ref = timm.create_model(cfg.model_name, pretrained=False, **kwargs)
             if getattr(ref, "pos_embed", None) is not None and state["pos_embed"].shape != ref.pos_embed.shape:
                 state["pos_embed"] = resample_pos_embed(state["pos_embed"], ref)
         # The state dict goes through timm's own loader so the architecture's checkpoint filter
@@ -60,11 +60,32 @@ def create_tower(cfg: VisionConfig, pretrained: bool) -> nn.Module:
             tower = timm.create_model(cfg.model_name, pretrained=True, pretrained_cfg_overlay=overlay,
                                       pretrained_strict=True, **kwargs)
         except RuntimeError as e:
-            raise ValueError(f"vision.pretrained_path {path}: weights do not match {cfg.model_name} "
-                             f"(missing or unexpected keys): {e}") from None
+            raise ValueError(f"vision weights {path}: weights do not match {cfg.model_name} "
+                             f"(missing, unexpected or misshapen keys): {' '.join(str(e).split())[:600]}") from None
     if cfg.ln_vision_eps is not None:
         use_ln_vision(tower, cfg)
     return tower.to(torch_dtype(cfg.dtype))
+
+
+def pretrained_weights_file(cfg: VisionConfig) -> Path:
+    """The local weights file of ``init="pretrained"``: ``vision.pretrained_path`` or the file of the
+    installed ``vision.pretrained_package``."""
+    if cfg.pretrained_package:
+        return find_package_weights(cfg.pretrained_package).file
+    if not cfg.pretrained_path:
+        raise ValueError("init='pretrained' needs vision.pretrained_path (a local weights file), "
+                         "vision.pretrained_package (an installed package that ships one) or init_from "
+                         "(a model directory, e.g. from `cleanmap model import-minigptv2`); "
+                         "use init='random' for an explicitly random tower")
+    path = Path(cfg.pretrained_path)
+    if not path.is_file():
+        raise FileNotFoundError(f"vision.pretrained_path {path}: no such file")
+    return path
+
+
+def weights_provenance(cfg: VisionConfig) -> dict[str, str] | None:
+    """Package, version, licence and file of a packaged tower (for config.json and the model card)."""
+    return find_package_weights(cfg.pretrained_package).to_dict() if cfg.pretrained_package else None
 
 
 def use_ln_vision(tower: nn.Module, cfg: VisionConfig) -> None:
@@ -93,14 +114,31 @@ def resample_pos_embed(pos_embed: torch.Tensor, tower: nn.Module) -> torch.Tenso
                                   num_prefix_tokens=prefix, interpolation="bicubic", antialias=False)
 
 
-def tower_tokens(tower: nn.Module, pixel_values: torch.Tensor) -> torch.Tensor:
-    """(B, 3, H, W) -> patch tokens (B, N, C), CLS/prefix tokens dropped, feature maps flattened."""
-    feats = tower.forward_features(pixel_values)
+def tower_features(tower: nn.Module, pixel_values: torch.Tensor, cfg: VisionConfig | None = None) -> torch.Tensor:
+    """(B, 3, H, W) -> the tower's features: ``forward_features`` (B, prefix + N, C) or (B, C, h, w),
+    or with ``cfg.feature_index`` that entry of ``forward_intermediates`` (an earlier conv stage;
+    the blocks after it are not run)."""
+    if cfg is None or cfg.feature_index is None:
+        return tower.forward_features(pixel_values)
+    return tower.forward_intermediates(pixel_values, indices=[cfg.feature_index], intermediates_only=True,
+                                       stop_early=True)[0]
+
+
+def features_to_tokens(tower: nn.Module, feats: torch.Tensor, cfg: VisionConfig | None = None) -> torch.Tensor:
+    """Tower features -> patch tokens (B, N, C): a conv map pooled to ``cfg.token_grid`` (if set)
+    and flattened in raster order, a ViT's CLS/prefix tokens dropped."""
     if feats.ndim == 4:  # conv feature map (B, C, H, W) -> (B, H*W, C)
+        if cfg is not None and cfg.token_grid is not None:
+            feats = F.adaptive_avg_pool2d(feats, cfg.token_grid)
         return feats.flatten(2).transpose(1, 2)
     if feats.ndim == 3:  # ViT tokens (B, prefix + N, C)
         return feats[:, getattr(tower, "num_prefix_tokens", 0):]
     raise ValueError(f"vision tower returned features of shape {tuple(feats.shape)}; expected 3 or 4 dims")
+
+
+def tower_tokens(tower: nn.Module, pixel_values: torch.Tensor, cfg: VisionConfig | None = None) -> torch.Tensor:
+    """(B, 3, H, W) -> patch tokens (B, N, C), CLS/prefix tokens dropped, feature maps flattened."""
+    return features_to_tokens(tower, tower_features(tower, pixel_values, cfg), cfg)
 
 
 def merge_adjacent_tokens(tokens: torch.Tensor, merge: int) -> torch.Tensor:
@@ -121,7 +159,7 @@ def tower_geometry(tower: nn.Module, cfg: VisionConfig) -> tuple[int, int]:
     was_training = tower.training
     tower.eval()
     with torch.no_grad():
-        merged = merge_adjacent_tokens(tower_tokens(tower, x), cfg.merge_tokens)
+        merged = merge_adjacent_tokens(tower_tokens(tower, x, cfg), cfg.merge_tokens)
     tower.train(was_training)
     return merged.shape[1], merged.shape[2]
 
