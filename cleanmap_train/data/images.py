@@ -20,7 +20,9 @@ What a camera or a careless export hands over is decoded safely:
   13000 x 13000 16-bit PNG: 0.38 GB, its decoded 0.34 GB and strips, instead of 2.3 GB);
 * **the decoded size is bounded** by PIL's own cap (``Image.MAX_IMAGE_PIXELS``: an image of more
   than twice its 89 million pixels is refused before it is decoded), so no image decodes to more
-  than about 0.7 GB.
+  than about 0.7 GB;
+* **animations** (a GIF, PNG or WebP of more than one frame) are refused, naming the file: which
+  frame a clip's score belongs to is not for the decoder to guess.
 """
 
 from __future__ import annotations
@@ -34,6 +36,9 @@ from PIL import Image
 #: The longest side an image is decoded at when the caller gives no ``max_side``; larger images are
 #: reduced by an integer factor before conversion (no model of this package reads more than 448 px).
 DECODE_MAX_SIDE = 4096
+#: Formats whose files may hold an animation; one with more than one frame is refused (a clip is
+#: not one photo). A multi-picture JPEG (MPO) or a multi-page TIFF is read at its first picture.
+ANIMATED_FORMATS = ("GIF", "PNG", "WEBP")
 
 
 class ImageDecodeError(ValueError):
@@ -103,6 +108,9 @@ def _reduce_in_strips(im: Image.Image, factor: int, to_8bit, rows: int = 256) ->
 
 def _decode(im: Image.Image, where: str, mode: str, max_side: int | None) -> Image.Image:
     """An opened image decoded (reduced first when large), 8-bit, in ``mode``, shrunk to ``max_side``."""
+    if im.format in ANIMATED_FORMATS and getattr(im, "is_animated", False):
+        raise ImageDecodeError(f"{where}: cannot read image: an animated {im.format} (more than one frame); "
+                               "give each frame as an image of its own")
     limit = max_side or DECODE_MAX_SIDE
     if im.format == "JPEG" and max(im.size) > limit:
         im.draft(mode if mode in ("RGB", "L") else None, (limit, limit))  # a DCT scale >= the size asked

@@ -4,7 +4,8 @@
 
 * a folder: every image file below it (recursively, sorted); ``id`` = path relative to the folder;
   a link with an image suffix that leads to no file (a loop, a missing target) is listed too, and
-  becomes an error row, so no image of the folder goes missing without a word;
+  becomes an error row, so no image of the folder goes missing without a word; a link that leads
+  out of the folder is refused, naming it, as in a file list (list its target in a file list);
 * a file list (a text file, one image path per line, ``#`` comments and blank lines skipped,
   relative paths taken from the list's folder and refused, naming the line, if they lead out of
   it; absolute paths as written); ``id`` = the path as written;
@@ -13,7 +14,9 @@
 * a single image file; ``id`` = its file name.
 
 :meth:`ImageInputs.load` decodes one image; an unreadable one raises :class:`UnreadableImage`
-naming the file or dataset row, which the runner turns into an error row.
+naming the file or dataset row, which the runner turns into an error row. A ``.gif`` is an image
+like the others: a still one is scored, an animated one (as an animated PNG or WebP) is an error
+row naming it, on every path (folder, file list, single file, dataset row).
 """
 
 from __future__ import annotations
@@ -26,7 +29,7 @@ from PIL import Image
 from ..data.images import ImageDecodeError, load_image
 from ..paths import PathOutsideRoot, inside
 
-IMAGE_EXTENSIONS = frozenset({".jpg", ".jpeg", ".png", ".bmp", ".webp", ".tif", ".tiff"})
+IMAGE_EXTENSIONS = frozenset({".jpg", ".jpeg", ".png", ".bmp", ".webp", ".tif", ".tiff", ".gif"})
 #: Files that mark a ``save_to_disk`` dataset folder.
 DATASET_MARKERS = ("dataset_info.json", "state.json")
 
@@ -117,6 +120,13 @@ def _from_folder(root: Path) -> ImageInputs:
                    and not any(part.startswith(".") for part in p.relative_to(root).parts))
     if not files:
         raise InputError(f"{root}: no image files ({', '.join(sorted(IMAGE_EXTENSIONS))}) in this folder")
+    for p in files:
+        if p.is_symlink() and p.is_file():  # one that leads to no file becomes an error row
+            try:
+                inside(root, p.relative_to(root), what="image")
+            except PathOutsideRoot as e:
+                raise InputError(f"{root}: {e} (a link out of the folder is not followed; name its target "
+                                 "in a file list)") from None
     return ImageInputs([InputItem(p.relative_to(root).as_posix(), path=p) for p in files], str(root))
 
 

@@ -179,3 +179,61 @@ def test_bytes_source_keeps_working():
     b = io.BytesIO()
     Image.new("L", (10, 6), 77).save(b, "PNG")
     assert np.asarray(load_image(b.getvalue())).tolist()[0][0] == [77, 77, 77]
+
+
+def test_a_folder_link_out_of_the_folder_is_refused_like_a_file_list_entry(tmp_path):
+    d = tmp_path / "imgs"
+    (d / "sub").mkdir(parents=True)
+    Image.new("RGB", (8, 8)).save(d / "ok.png")
+    Image.new("RGB", (8, 8)).save(tmp_path / "b.png")
+    (d / "sub" / "in.png").symlink_to(d / "ok.png")  # a link inside the folder is an image of it
+    assert [i.id for i in open_inputs(d)] == ["ok.png", "sub/in.png"]
+    (d / "sub" / "out.png").symlink_to(tmp_path / "b.png")
+    with pytest.raises(InputError) as err:
+        open_inputs(d)
+    assert str(err.value) == (f"{d}: image 'sub/out.png' leads outside {d} (to {tmp_path / 'b.png'}); paths read "
+                              "from a file must stay inside their root (a link out of the folder is not followed; "
+                              "name its target in a file list)")
+    lst = tmp_path / "files.txt"  # the way to score it: a file list naming the target
+    lst.write_text(f"{tmp_path / 'b.png'}\n")
+    assert [i.id for i in open_inputs(lst)] == [str(tmp_path / "b.png")]
+
+
+def _gif(path=None, frames=3) -> bytes:
+    ims = [Image.new("RGB", (8, 8), (40 * k, 90, 0)) for k in range(frames)]
+    b = io.BytesIO()
+    ims[0].save(b, "GIF", save_all=frames > 1, append_images=ims[1:])
+    if path is not None:
+        path.write_bytes(b.getvalue())
+    return b.getvalue()
+
+
+def test_an_animated_gif_is_refused_naming_it_on_every_path_and_a_still_one_is_read(tmp_path):
+    import datasets
+
+    d = tmp_path / "imgs"
+    d.mkdir()
+    _gif(d / "anim.gif")
+    _gif(d / "still.gif", frames=1)
+    refusal = "cannot read image: an animated GIF (more than one frame); give each frame as an image of its own"
+    folder = open_inputs(d)  # the folder scan lists both (it skipped .gif before)
+    assert [i.id for i in folder] == ["anim.gif", "still.gif"]
+    assert folder.load(folder[1]).size == (8, 8)
+    single = open_inputs(d / "anim.gif")  # one image, not "not a text file list"
+    lst = tmp_path / "files.txt"
+    lst.write_text("imgs/still.gif\nimgs/anim.gif\n")
+    listed = open_inputs(lst)
+    assert listed.load(listed[0]).size == (8, 8)
+    for inputs, item in ((folder, folder[0]), (single, single[0]), (listed, listed[1])):
+        with pytest.raises(UnreadableImage) as err:
+            inputs.load(item)
+        assert str(err.value) == f"{item.path}: {refusal}"
+    ds = datasets.Dataset.from_dict({"id": ["a", "b"], "image": [{"bytes": _gif(), "path": None},
+                                                                 {"bytes": _gif(frames=1), "path": None}]},
+                                    features=datasets.Features({"id": datasets.Value("string"),
+                                                                "image": datasets.Image()}))
+    rows = open_inputs(ds)
+    with pytest.raises(UnreadableImage) as err:
+        rows.load(rows[0])
+    assert str(err.value) == f"dataset row 0 (id 'a'): {refusal}"
+    assert rows.load(rows[1]).size == (8, 8)
