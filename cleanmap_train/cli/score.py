@@ -78,7 +78,7 @@ def run(args) -> int:
     from ..locks import OutputRefused, check_unlocked
     from ..scoring import ScoringConfig, load_scorer, score_dataset
     from ..scoring.inputs import InputError, open_inputs
-    from ..scoring.writer import OutputError
+    from ..scoring.writer import OutputError, scan_output_ids
     from . import UsageError
 
     if args.repair_output:
@@ -102,6 +102,10 @@ def run(args) -> int:
     try:
         inputs = open_inputs(args.images)  # before the model loads: a bad PATH fails fast
     except InputError as e:
+        raise UsageError(str(e)) from None
+    try:  # before the model loads: an --out of some other kind (a ratings file) fails fast
+        scan_output_ids(args.out)
+    except OutputError as e:
         raise UsageError(str(e)) from None
     if launched_world_size() == 1 and uses_cpu(config.device):
         processes = resolve_processes(args.processes, config.device)

@@ -7,6 +7,9 @@ output file and any shard journals) and skips them, so no id is ever written twi
 holds the output's lock, :mod:`cleanmap_train.locks`, so no second run writes beside it).
 A file that holds an id more than once (written before that lock, or concatenated by hand) is
 reported by :func:`scan_output_ids` and rewritten with one row per id by :func:`repair_output`.
+Both read only score rows (:func:`not_a_score_row`): a file of some other kind on the same path
+(a ratings file with the same ids) is an :class:`OutputError` naming the file and its first row that
+is no score row, and is neither skipped as written nor appended to.
 
 * One process writing JSONL: the journal is the output file itself.
 * Parquet output, or several processes (``accelerate launch``): process i of n writes
@@ -61,6 +64,11 @@ def shard_paths(out: str | Path) -> list[Path]:
 def read_jsonl(path: str | Path) -> list[dict]:
     """Rows of a JSONL journal. A cut-short last line (a killed write) is ignored; any other bad
     line is an :class:`OutputError` naming the file and line."""
+    return [row for _, row in _numbered_jsonl(path)]
+
+
+def _numbered_jsonl(path: str | Path) -> list[tuple[str, dict]]:
+    """``("FILE line N", row)`` for each row of a JSONL journal (see :func:`read_jsonl`)."""
     p = Path(path)
     if not p.is_file():
         return []
@@ -72,15 +80,21 @@ def read_jsonl(path: str | Path) -> list[dict]:
             raise OutputError(f"{p} line {n}: {problem}; is this a `cleanmap score` output?")
         if not isinstance(row.get("id"), str):
             raise OutputError(f"{p} line {n}: a row needs a string 'id'")
-        rows.append(row)
+        rows.append((f"{p} line {n}", row))
     return rows
 
 
 def read_rows(path: str | Path) -> list[dict]:
     """Rows of a finished output file (JSONL or Parquet); error rows have ``error`` set."""
+    return [row for _, row in _numbered_rows(path)]
+
+
+def _numbered_rows(path: str | Path) -> list[tuple[str, dict]]:
+    """``(where, row)`` for each row of an output file: ``"FILE line N"`` (JSONL) or ``"FILE row N"``
+    (Parquet, 1-based)."""
     p = Path(path)
     if not is_parquet(p):
-        return read_jsonl(p)
+        return _numbered_jsonl(p)
     if not p.is_file():
         return []
     import pyarrow.parquet as pq
@@ -91,7 +105,37 @@ def read_rows(path: str | Path) -> list[dict]:
         raise OutputError(f"{p}: cannot read Parquet: {e}") from None
     if "id" not in table.column_names:
         raise OutputError(f"{p}: no 'id' column; is this a `cleanmap score` output?")
-    return [{k: v for k, v in row.items() if v is not None} for row in table.to_pylist()]
+    return [(f"{p} row {k}", {c: v for c, v in row.items() if v is not None})
+            for k, row in enumerate(table.to_pylist(), 1)]
+
+
+def not_a_score_row(row: dict) -> str | None:
+    """Why ``row`` is no row ``cleanmap score`` writes (None when it is one): a scored row has
+    ``gcs`` (a number) and an error row ``error`` (a string), and neither has a key outside
+    :data:`ROW_COLUMNS`. A ratings file with the same ids (``id``, ``confidence`` or ``factors``)
+    is not one."""
+    other = [k for k in row if k not in ROW_COLUMNS]
+    if other:
+        return f"has the key(s) {', '.join(map(repr, other[:4]))}, which no score row has"
+    if isinstance(row.get("error"), str):
+        return None
+    gcs = row.get("gcs")
+    if not isinstance(gcs, (int, float)) or isinstance(gcs, bool):
+        return "has neither a numeric 'gcs' (a scored image) nor an 'error' string (an unreadable one)"
+    return None
+
+
+def _score_rows(path: str | Path, reader=_numbered_rows) -> list[dict]:
+    """The rows of ``path``, each checked to be a score row: an :class:`OutputError` naming the
+    file and the first row that is not one, so that nothing is skipped as written or appended
+    to a file of some other kind."""
+    rows = []
+    for where, row in reader(path):
+        problem = not_a_score_row(row)
+        if problem:
+            raise OutputError(f"{where}: not a `cleanmap score` row ({problem}); give another --out")
+        rows.append(row)
+    return rows
 
 
 @dataclass(frozen=True)
@@ -114,7 +158,7 @@ def scan_output_ids(out: str | Path) -> OutputIds:
     repeated: dict[str, None] = {}
     extra = 0
     factor_keys = None
-    for rows in [read_rows(out), *(read_jsonl(s) for s in shard_paths(out))]:
+    for rows in [_score_rows(out), *(_score_rows(s, _numbered_jsonl) for s in shard_paths(out))]:
         for row in rows:
             if row["id"] in ids:
                 repeated[row["id"]] = None
@@ -228,7 +272,7 @@ def _rewrite_first_per_id(out: Path, shards: list[Path]) -> dict:
     """Write the rows of ``out`` and then of ``shards`` into ``out``, the first row of each id
     kept; remove the shards."""
     rows, seen, dropped = [], set(), 0
-    for row in read_rows(out) + [r for s in shards for r in read_jsonl(s)]:
+    for row in _score_rows(out) + [r for s in shards for r in _score_rows(s, _numbered_jsonl)]:
         if row["id"] in seen:
             dropped += 1
             continue

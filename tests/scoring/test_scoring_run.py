@@ -118,7 +118,8 @@ def test_changed_factor_set_is_refused_on_resume(scorer, folder, tmp_path):
     from cleanmap_train.scoring.writer import OutputError
 
     out = tmp_path / "scores.jsonl"
-    out.write_text(json.dumps({"id": "f0.png", "factors": {"fog": 1, "visibility": 2}}) + "\n")
+    out.write_text(json.dumps({"id": "f0.png", "factors": {"fog": 1, "visibility": 2}, "c_l": 0.2, "visibility": 2,
+                               "gcs": 1.5, "dpcs": 1.5}) + "\n")
     with pytest.raises(OutputError, match="same --factors-set"):
         score_dataset(scorer, folder, out, progress=False)
 
