@@ -1,5 +1,9 @@
 """``cleanmap eval lane-questions``: a model's lane-question accuracy on an annotated dataset
-(docs/method.md, "Lane pretraining"): QNS and FRM overall and per condition."""
+(docs/method.md, "Lane pretraining"): QNS and FRM overall and per condition.
+
+The model directory opens through the scorer registry (:func:`cleanmap_train.scoring.load_scorer`),
+so any registered model type with a text head answers (the MLLM export, an ``hf_vlm`` directory);
+one without (a distilled student) is refused, saying why."""
 
 from __future__ import annotations
 
@@ -15,7 +19,8 @@ def register_lane_questions(groups) -> None:
                     "one taken) and write question accuracy (QNS), frame accuracy (FRM, every question of an "
                     "image right) and each question's accuracy, overall and per `condition`, beside the "
                     "accuracy of always giving the most frequent answer.")
-    q.add_argument("--model", type=Path, required=True, help="model directory (a cleanmap export, or a training run's final/)")
+    q.add_argument("--model", type=Path, required=True, help="model directory with a text head (a cleanmap or hf_vlm export, or a training run's "
+                   "final/); a distilled student, which reads no text, is refused")
     q.add_argument("--data", type=Path, required=True, help="dataset directory (save_to_disk) with a lanes column")
     q.add_argument("--out", type=Path, required=True,
                    help="output directory: lane_questions.json, lane_questions.md, answers.jsonl")
@@ -56,8 +61,9 @@ def run_lane_questions(args) -> int:
     from ..data.schema import with_optional_columns
     from ..evaluation.lane_questions import lane_question_report, lane_question_table
     from ..jsonl import write_jsonl
-    from ..scoring import Scorer
-    from ..scoring.questions import QuestionScorer, answer_dataset
+    from ..scoring import load_scorer
+    from ..scoring.model_dir import read_model_config
+    from ..scoring.questions import NoTextHeadError, answer_dataset, question_scorer
     from . import UsageError
 
     tasks = tuple(args.tasks or LANE_QUESTION_TASKS)
@@ -76,11 +82,17 @@ def run_lane_questions(args) -> int:
     rows = [i for i, r in enumerate(refs) if r["answers"]]
     if not rows:
         raise UsageError(f"--data {args.data}: no row has a lanes annotation that answers {', '.join(tasks)}")
-    try:
-        scorer = Scorer.from_pretrained(args.model, device=args.device)
+    try:  # a model_type nothing registers, an untrusted or unverified directory: the user's error
+        scorer = load_scorer(args.model, device=args.device)
     except (ConfigError, FileNotFoundError) as e:
         raise UsageError(str(e)) from None
-    questions = QuestionScorer(scorer, [QUESTION_BY_TASK[t] for t in tasks])
+    try:
+        questions = question_scorer(scorer, [QUESTION_BY_TASK[t] for t in tasks])
+    except NoTextHeadError:
+        model_type = read_model_config(args.model)["model_type"]
+        raise UsageError(f"--model {args.model}: a {model_type} model has no text head (it predicts the factors' "
+                         "score distributions directly, with no logits over answer tokens), so it cannot answer "
+                         "the lane questions; pass an MLLM directory (a cleanmap or hf_vlm export)") from None
     predictions = answer_dataset(questions, ds, args.batch_size, rows=rows)
     report = lane_question_report(refs, predictions)
     report = {"data": str(args.data), "model": str(args.model), **report}

@@ -25,6 +25,10 @@ Every image is squashed to one size, so every prompt's ids are the same for ever
 
 Both equal a plain forward of each (prompt, answer) to float rounding
 (``tests/scoring/test_hf_vlm_scorer.py``: 1e-5 on every tested family).
+
+Closed-answer questions (the lane questions, docs/method.md "Lane pretraining") are scored the
+same way by :class:`HFVLMQuestionScorer` (``HFVLMScorer.question_scorer``): each candidate answer
+is its whole token sequence, through the same prefix and packed passes (or per-prompt passes).
 """
 
 from __future__ import annotations
@@ -39,6 +43,7 @@ from ..factors import FACTORS, LANE_CLARITY_PROMPT
 from .base import BaseScorer
 from .candidates import CandidateTree, answer_sequences, lane_clarity_token, lane_unclarity_token
 from .packing import LANE_CLARITY_TASK, PackedPrompts, PromptBlock, choose_rows
+from .questions import QuestionAnswers
 from .scorer import MASKED_ATTENTION, AnswerLogits, _cache_kwarg
 from .settings import ScoringConfig
 
@@ -153,19 +158,26 @@ class HFVLMScorer(BaseScorer):
             return (pos + self._rope_delta)[None].expand(3, -1, -1)
         return pos
 
+    def question_scorer(self, questions) -> HFVLMQuestionScorer:
+        """Closed-answer ``questions`` (``task``, ``prompt``, ``answers``) read from this model's logits."""
+        return HFVLMQuestionScorer(self, questions)
+
     # ------------------------------------------------------------------ passes
-    def prefix_pass(self, pixel_values: torch.Tensor) -> DynamicCache:
-        """The shared prefix with the image (vision tower included) into a KV cache (B rows)."""
+    def prefix_pass(self, pixel_values: torch.Tensor, prefix_ids: list[int] | None = None) -> DynamicCache:
+        """The shared prefix (default the factor prompts'; it holds the image) with the image
+        (vision tower included) into a KV cache (B rows)."""
         b = pixel_values.shape[0]
-        ids = torch.tensor(self.prefix_ids, device=self.device)[None].expand(b, -1)
+        prefix = self.prefix_ids if prefix_ids is None else prefix_ids
+        ids = torch.tensor(prefix, device=self.device)[None].expand(b, -1)
         cache = DynamicCache()
         self.model.vlm(**self.model.model_inputs(ids, self._pixels(pixel_values), attention_mask=torch.ones_like(ids)),
                        use_cache=True, logits_to_keep=1, **{self._cache_kw: cache})
         return cache
 
-    def packed_pass(self, cache: DynamicCache, batch: int) -> torch.Tensor:
-        """Every prompt's remaining tokens and candidate trie against ``cache``; (B, R, K, V) logits."""
-        p = self.packed
+    def packed_pass(self, cache: DynamicCache, batch: int, packed: PackedPrompts | None = None) -> torch.Tensor:
+        """Every prompt's remaining tokens and candidate trie against ``cache``; (B, R, K, V) logits.
+        ``packed`` defaults to the factor prompts (questions: :class:`HFVLMQuestionScorer`)."""
+        p = self.packed if packed is None else packed
         prefix_len = cache.get_seq_length()
         if p.rows > 1:
             cache.batch_repeat_interleave(p.rows)
@@ -180,29 +192,40 @@ class HFVLMScorer(BaseScorer):
         b = pixel_values.shape[0]
         return AnswerLogits.read(self.packed, self.packed_pass(self.prefix_pass(pixel_values), b))
 
-    def _per_prompt_answer_logits(self, pixel_values: torch.Tensor) -> AnswerLogits:
+    def prompt_passes(self, pixel_values: torch.Tensor, prompt_ids: dict[str, list[int]],
+                      trees: dict[str, CandidateTree]) -> tuple[dict[str, torch.Tensor], dict[str, torch.Tensor]]:
         """Prefix-LM families: the vision tower once, then per prompt one bidirectional pass over
-        image + prompt into a cache and one pass of its candidate trie."""
+        image + prompt into a cache and, for a prompt with a candidate trie in ``trees``, one pass
+        of it. Returns ``({task: (B, n_answers) log P(answer)}, {task without a trie: (B, V)
+        logits at its answer position})``."""
         model, b = self.model, pixel_values.shape[0]
         image = model.hf_model.model.get_image_features(**model.pixel_inputs(self._pixels(pixel_values)))
-        seq_lp, clear, unclear = {}, None, None
-        for task in self.tasks:
-            ids = torch.tensor(self.prompt_ids[task], device=self.device)[None].expand(b, -1)
+        seq_lp, first_logits = {}, {}
+        for task, prompt in prompt_ids.items():
+            ids = torch.tensor(prompt, device=self.device)[None].expand(b, -1)
             cache = DynamicCache()
             out = model.vlm(input_ids=ids, attention_mask=torch.ones_like(ids), token_type_ids=torch.zeros_like(ids),
                             mm_encoder_outputs={"image": image}, use_cache=True, logits_to_keep=1,
                             **{self._cache_kw: cache})
             first = out.logits[:, -1].float()  # (B, V) at the answer position
-            if task == LANE_CLARITY_TASK:
-                clear, unclear = first[:, self.clarity[0]], first[:, self.clarity[1]]
+            tree = trees.get(task)
+            if tree is None:
+                first_logits[task] = first
                 continue
-            tree = self.trees[task]
-            node_ids, mask, pos = tree_pass_inputs(tree, ids.shape[1], b, self.compute_dtype, self.device)
-            nodes = model.vlm(input_ids=node_ids, attention_mask=mask, position_ids=self._positions(pos),
-                              use_cache=True, **{self._cache_kw: cache}).logits.float()
-            log_probs = torch.log_softmax(torch.cat([first[:, None], nodes], dim=1), dim=-1)
+            read = first[:, None]  # (B, 1 + n_nodes, V): the answer position, then the trie's inner nodes
+            if tree.n_nodes:  # none when every candidate differs at its first token (yes / no)
+                node_ids, mask, pos = tree_pass_inputs(tree, ids.shape[1], b, self.compute_dtype, self.device)
+                nodes = model.vlm(input_ids=node_ids, attention_mask=mask, position_ids=self._positions(pos),
+                                  use_cache=True, **{self._cache_kw: cache}).logits.float()
+                read = torch.cat([read, nodes], dim=1)
+            log_probs = torch.log_softmax(read, dim=-1)
             seq_lp[task] = tree.sequence_log_probs(log_probs)
-        return AnswerLogits(seq_lp, clear, unclear)
+        return seq_lp, first_logits
+
+    def _per_prompt_answer_logits(self, pixel_values: torch.Tensor) -> AnswerLogits:
+        seq_lp, first = self.prompt_passes(pixel_values, self.prompt_ids, self.trees)
+        clarity = first[LANE_CLARITY_TASK]
+        return AnswerLogits(seq_lp, clarity[:, self.clarity[0]], clarity[:, self.clarity[1]])
 
     def answer_logits(self, pixel_values: torch.Tensor) -> AnswerLogits:
         """Per-prompt answer log-probs and the "clear" / "unclear" logits of a batch of
@@ -215,3 +238,59 @@ class HFVLMScorer(BaseScorer):
     def distributions(self, pixel_values: torch.Tensor) -> tuple[dict[str, np.ndarray], np.ndarray]:
         """``({factor key: (B, 11) P(answer = i)}, (B,) C_L)`` as float64 numpy arrays."""
         return self.answer_logits(pixel_values).distributions(self.config.lane_clarity_logit)
+
+
+class HFVLMQuestionScorer:
+    """Scores closed-answer ``questions`` (``task``, ``prompt``, ``answers``) with an
+    :class:`HFVLMScorer`'s model, as it scores the factor prompts: every answer is its whole token
+    sequence (answer + end token) under the family's chat template, the candidates' probabilities
+    the softmax of those sequence log-probabilities.
+
+    Causal families: the longest prefix the questions share with the factor prompts (chat opening
+    and image) runs once per image, then one packed pass of every question's remaining tokens and
+    candidate trie. Prefix-LM families: one pass per question (:meth:`HFVLMScorer.prompt_passes`).
+
+    Raises ``ValueError`` naming the question when an answer has no clean token continuation, two
+    answers share one token sequence, or a question's image tokens do not lie in the shared prefix.
+    """
+
+    def __init__(self, scorer: HFVLMScorer, questions):
+        if not questions:
+            raise ValueError("no questions to score")
+        self.scorer, self.questions = scorer, tuple(questions)
+        prompts = scorer.model.prompts
+        self.prompt_ids = {q.task: prompts.prompt_ids(q.prompt) for q in self.questions}
+        self.trees = {}
+        for q in self.questions:
+            def encode(answer, _q=q.prompt):
+                return prompts.encode(_q) if answer is None else prompts.encode(_q, answer)
+
+            try:
+                self.trees[q.task] = CandidateTree.build(answer_sequences(encode, prompts.end_id, tuple(q.answers)))
+            except ValueError as e:
+                raise ValueError(f"question {q.task!r}: {e}") from None
+        self.prefix_ids, self.packed = None, None
+        if not scorer.family.prefix_lm:
+            self.prefix_ids = common_prefix([scorer.prefix_ids, *self.prompt_ids.values()])
+            n = len(self.prefix_ids)
+            for task, seq in self.prompt_ids.items():
+                if len(seq) <= n or scorer.model.image_token_id in seq[n:]:
+                    raise ValueError(f"question {task!r}: its image tokens must lie in the prompts' shared prefix, "
+                                     "with its own text after them")
+            blocks = [PromptBlock(t, tuple(seq[n:]), tree=self.trees[t]) for t, seq in self.prompt_ids.items()]
+            self.packed = PackedPrompts.build(blocks, rows=min(scorer.packed.rows, len(blocks)), pad_id=prompts.pad_id)
+
+    def log_probs(self, pixel_values: torch.Tensor) -> dict[str, torch.Tensor]:
+        """Per task, (B, n_answers) float32 log P(answer) (unnormalised over the candidates), in the
+        caller's grad mode, for a batch of :attr:`HFVLMScorer.image_transform` outputs."""
+        s = self.scorer
+        if s.family.prefix_lm:
+            return s.prompt_passes(pixel_values, self.prompt_ids, self.trees)[0]
+        b = pixel_values.shape[0]
+        logits = s.packed_pass(s.prefix_pass(pixel_values, self.prefix_ids), b, self.packed)
+        return AnswerLogits.read(self.packed, logits).seq_log_probs
+
+    @torch.inference_mode()
+    def answer_pixel_values(self, pixel_values: torch.Tensor) -> QuestionAnswers:
+        """The model's answers for a batch of :attr:`HFVLMScorer.image_transform` outputs."""
+        return QuestionAnswers.from_log_probs(self.questions, self.log_probs(self.scorer.placed(pixel_values)))

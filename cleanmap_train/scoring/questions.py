@@ -9,6 +9,12 @@ are the softmax of those sequence log-probabilities. The image goes through the
 :class:`~.scorer.Scorer`'s vision and prefix passes once; all questions then run in one packed,
 tree-masked pass of their own (:class:`~.packing.PackedPrompts`). The model's answer is the most
 probable candidate, so accuracy is exact.
+
+Any scorer whose model reads text answers questions through its own ``question_scorer(questions)``
+(the MLLM's :class:`QuestionScorer` here; the ``hf_vlm`` scorer's
+:class:`~.hf_vlm_scorer.HFVLMQuestionScorer`), found by :func:`question_scorer` on a scorer that
+:func:`~.loaders.load_scorer` opened. A scorer without a text head (the distilled students, which
+predict the factors' distributions directly) has none: :class:`NoTextHeadError`.
 """
 
 from __future__ import annotations
@@ -21,7 +27,10 @@ import torch
 
 from .candidates import CandidateTree, answer_sequences
 from .packing import PackedPrompts, PromptBlock
-from .scorer import Scorer
+
+
+class NoTextHeadError(ValueError):
+    """A scorer whose model has no text head (no logits over answer tokens) was asked questions."""
 
 
 @dataclass(frozen=True)
@@ -32,15 +41,39 @@ class QuestionAnswers:
     probs: dict[str, np.ndarray]
     answers: dict[str, list[str]]
 
+    @classmethod
+    def from_log_probs(cls, questions: Sequence, log_probs: dict[str, torch.Tensor]) -> QuestionAnswers:
+        """Per task, softmax over the candidates of the (B, n_answers) sequence log-probabilities."""
+        probs = {t: torch.softmax(v.double(), dim=-1).cpu().numpy() for t, v in log_probs.items()}
+        answers = {q.task: [q.answers[i] for i in probs[q.task].argmax(axis=1)] for q in questions}
+        return cls(probs, answers)
+
+
+def question_scorer(scorer, questions: Sequence):
+    """The closed-answer question scorer of ``scorer`` (any scorer :func:`~.loaders.load_scorer`
+    opens): its ``question_scorer(questions)``, an object with ``scorer`` and
+    ``answer_pixel_values(pixel_values) -> QuestionAnswers`` that :func:`answer_dataset` takes.
+
+    Raises:
+        NoTextHeadError: the scorer has none (its model outputs score distributions, not the
+            logits of an answer's tokens).
+    """
+    make = getattr(scorer, "question_scorer", None)
+    if make is None:
+        raise NoTextHeadError(f"{type(scorer).__name__} has no text head: its model outputs the factors' score "
+                              "distributions, not the logits of an answer's tokens, so it cannot answer questions")
+    return make(questions)
+
 
 class QuestionScorer:
-    """Scores closed-answer ``questions`` with ``scorer``'s model (its vision and prefix passes).
+    """Scores closed-answer ``questions`` with ``scorer``'s model (its vision and prefix passes;
+    ``scorer`` is a :class:`~.scorer.Scorer`).
 
     Raises ``ValueError`` naming the question when an answer has no clean token continuation or
     two answers share one token sequence.
     """
 
-    def __init__(self, scorer: Scorer, questions: Sequence):
+    def __init__(self, scorer, questions: Sequence):
         if not questions:
             raise ValueError("no questions to score")
         self.scorer = scorer
@@ -79,17 +112,15 @@ class QuestionScorer:
     @torch.inference_mode()
     def answer_pixel_values(self, pixel_values: torch.Tensor) -> QuestionAnswers:
         """The model's answers for a (B, 3, S, S) batch (the scorer's image transform applied)."""
-        lp = self.log_probs(self.scorer.placed(pixel_values))
-        probs = {t: torch.softmax(v.double(), dim=-1).cpu().numpy() for t, v in lp.items()}
-        answers = {q.task: [q.answers[i] for i in probs[q.task].argmax(axis=1)] for q in self.questions}
-        return QuestionAnswers(probs, answers)
+        return QuestionAnswers.from_log_probs(self.questions, self.log_probs(self.scorer.placed(pixel_values)))
 
 
-def answer_dataset(question_scorer: QuestionScorer, dataset, batch_size: int = 8,
+def answer_dataset(questions, dataset, batch_size: int = 8,
                    rows: Sequence[int] | None = None) -> dict[str, dict[str, str]]:
     """image id -> task -> the model's answer, for the rows ``rows`` (default all) of a
-    ``datasets.Dataset`` with ``id`` and ``image``; an image that does not decode is an
-    ``ImageDecodeError`` naming its row and id."""
+    ``datasets.Dataset`` with ``id`` and ``image``; ``questions`` is a question scorer
+    (:func:`question_scorer`). An image that does not decode is an ``ImageDecodeError`` naming
+    its row and id."""
     from datasets import Image as ImageFeature
 
     from ..data.images import load_image
@@ -101,8 +132,8 @@ def answer_dataset(question_scorer: QuestionScorer, dataset, batch_size: int = 8
         rows_here = idx[start:start + batch_size]
         chunk = [images[i] for i in rows_here]
         pics = [load_image(r["image"], f"row {i} (id {r['id']!r})") for i, r in zip(rows_here, chunk, strict=True)]
-        pv = torch.stack([question_scorer.scorer.image_transform(p) for p in pics])
-        got = question_scorer.answer_pixel_values(pv)
+        pv = torch.stack([questions.scorer.image_transform(p) for p in pics])
+        got = questions.answer_pixel_values(pv)
         for k, r in enumerate(chunk):
             out[r["id"]] = {t: got.answers[t][k] for t in got.answers}
     return out

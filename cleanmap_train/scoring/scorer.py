@@ -225,6 +225,13 @@ class Scorer(BaseScorer):
         b = image_embeds.shape[0]
         return AnswerLogits.read(self.packed, self.packed_pass(self.prefix_pass(image_embeds), b))
 
+    def question_scorer(self, questions):
+        """Closed-answer ``questions`` (``task``, ``prompt``, ``answers``) read from this model's
+        logits: a :class:`~.questions.QuestionScorer` sharing its vision and prefix passes."""
+        from .questions import QuestionScorer
+
+        return QuestionScorer(self, questions)
+
     @torch.inference_mode()
     def answer_log_probs(self, pixel_values: torch.Tensor) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
         """Whole-sequence log P(answer) per prompt and the "clear" logit.

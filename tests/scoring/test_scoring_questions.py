@@ -1,4 +1,5 @@
-"""Closed-answer questions scored from the logits, and `cleanmap eval lane-questions` end to end."""
+"""Closed-answer questions scored from the logits, and `cleanmap eval lane-questions` end to end
+(a model without a text head, the distilled student, is refused)."""
 
 import json
 from types import SimpleNamespace
@@ -9,11 +10,15 @@ import torch
 from cleanmap_train.cli import main
 from cleanmap_train.data.lane_questions import QUESTIONS, reference_answers
 from cleanmap_train.data.synth import sample_at_quality
+from cleanmap_train.distill.student import CleanMapStudent, load_student_architecture
 from cleanmap_train.factors import FACTORS
 from cleanmap_train.scoring import Scorer
 from cleanmap_train.scoring.candidates import SCORE_ANSWERS
-from cleanmap_train.scoring.questions import QuestionScorer
+from cleanmap_train.scoring.questions import NoTextHeadError, QuestionScorer, question_scorer
 from cleanmap_train.scoring.settings import ScoringConfig
+
+#: A small random student (the distill tests' size): it opens and scores in a second.
+TINY_STUDENT = {"vision.image_size": 64, "vision.timm_kwargs.channels": [8, 16, 32, 64], "vision.timm_kwargs.stem_width": 8}
 
 
 def test_a_factor_prompt_asked_as_a_question_reads_the_scorers_numbers(model):
@@ -89,3 +94,29 @@ def test_cli_lane_questions_refuses_unanswerable_data(tmp_path, lane_data, capsy
     assert main(["eval", "lane-questions", "--model", str(tmp_path), "--data", str(lane_data),
                  "--out", str(tmp_path / "o"), "--tasks", "lane_colour"]) == 2
     assert "unknown lane question(s) lane_colour" in capsys.readouterr().err
+
+
+def test_a_scorer_without_a_text_head_is_refused():
+    with pytest.raises(NoTextHeadError, match="^OnlyDistributions has no text head: its model outputs"):
+        question_scorer(type("OnlyDistributions", (), {})(), QUESTIONS)
+
+
+@pytest.mark.parametrize("fmt", ["torch", "onnx"])
+def test_cli_lane_questions_refuses_a_student_in_one_line(tmp_path, lane_data, fmt, capsys):
+    """A distilled student (``cleanmap_student``, or its ONNX export ``cleanmap_student_onnx``)
+    opens through the scorer registry but reads no text: exit 2, one line saying why."""
+    student = tmp_path / "student"
+    arch = load_student_architecture("student_resnet10t_half", TINY_STUDENT)
+    CleanMapStudent.from_config(arch).save_pretrained(student, scoring_config=ScoringConfig(factors_set="clear_day"))
+    model, model_type = student, "cleanmap_student"
+    if fmt == "onnx":
+        model, model_type = tmp_path / "student_onnx", "cleanmap_student_onnx"
+        assert main(["export", "--checkpoint", str(student), "--out", str(model), "--format", "onnx"]) == 0
+        capsys.readouterr()
+    out = tmp_path / "eval"
+    assert main(["eval", "lane-questions", "--model", str(model), "--data", str(lane_data), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1, err
+    assert err.startswith(f"cleanmap eval: error: --model {model}: a {model_type} model has no text head (it predicts "
+                          "the factors' score distributions directly"), err
+    assert "cannot answer the lane questions" in err and not out.exists()
