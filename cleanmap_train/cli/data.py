@@ -82,6 +82,9 @@ def register(sub) -> None:
     v = dsub.add_parser("validate", help="check a saved dataset against the schema")
     v.add_argument("dir", type=Path, help="dataset directory (save_to_disk format)")
     v.add_argument("--no-images", action="store_true", help="skip decoding every image")
+    v.add_argument("--allow-absolute-paths", action="store_true",
+                   help="accept rows that name their image by absolute path (default: an image given only "
+                        "by its path must lie inside the dataset's folder)")
     v.set_defaults(func=run_validate)
 
     c = dsub.add_parser("contact-sheet", help="write a PNG grid of images to look at")
@@ -197,7 +200,7 @@ def run_validate(args) -> int:
         raise UsageError(f"{args.dir}: not a saved dataset ({type(e).__name__}: {e})") from None
     if not isinstance(ds, datasets.Dataset):
         raise UsageError(f"{args.dir}: holds a DatasetDict; validate one split directory")
-    problems = validate_dataset(ds, decode_images=not args.no_images)
+    problems = validate_dataset(ds, decode_images=not args.no_images, allow_absolute_paths=args.allow_absolute_paths)
     if problems:
         for p in problems[:-1]:
             print(f"{args.dir}: {p}", file=sys.stderr)

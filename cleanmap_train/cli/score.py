@@ -42,6 +42,9 @@ def register(sub) -> None:
     p.add_argument("--images", type=Path,
                    help="image folder (recursive), text file list, or a datasets save_to_disk folder; required")
     p.add_argument("--out", type=Path, required=True, help="output file: JSONL, or Parquet if it ends in .parquet")
+    p.add_argument("--allow-absolute-paths", action="store_true",
+                   help="let a saved dataset's rows name images by absolute path (default: an image given "
+                        "only by its path must lie inside the dataset's folder)")
     add_config_flags(p.add_argument_group("scoring options (ScoringConfig)"), ScoringConfig, SCORING_FLAGS)
     p.add_argument("--num-workers", type=int, default=0, metavar="N",
                    help="DataLoader worker processes that decode and transform images beside the forward "
@@ -100,7 +103,7 @@ def run(args) -> int:
     except ConfigError as e:
         raise UsageError(str(e)) from None
     try:
-        inputs = open_inputs(args.images)  # before the model loads: a bad PATH fails fast
+        inputs = open_inputs(args.images, allow_absolute_paths=args.allow_absolute_paths)  # a bad PATH fails fast
     except InputError as e:
         raise UsageError(str(e)) from None
     try:  # before the model loads: an --out of some other kind (a ratings file) fails fast
@@ -159,7 +162,7 @@ def run_processes(args, config, processes: int) -> int:
         check_unlocked(args.out)  # before the processes start: a second writer stops at once
         summary = score_in_processes(args.model, args.images, args.out, processes=processes, config=config,
                                      num_workers=args.num_workers, progress=not args.no_progress,
-                                     threads=args.cpu_threads)
+                                     threads=args.cpu_threads, allow_absolute_paths=args.allow_absolute_paths)
     except (InputError, OutputError, OutputRefused) as e:
         raise UsageError(str(e)) from None
     print(f"{processes} processes scored {summary.scored} images ({summary.errors} unreadable, {summary.skipped} "

@@ -23,6 +23,13 @@ What a camera or a careless export hands over is decoded safely:
   than about 0.7 GB;
 * **animations** (a GIF, PNG or WebP of more than one frame) are refused, naming the file: which
   frame a clip's score belongs to is not for the decoder to guess.
+
+A saved dataset's row that holds an image path and no bytes names a file by path, like an
+annotation row: with ``root`` (the dataset's folder, :func:`dataset_folder`) the path is taken
+from that folder and must lie inside it (:func:`cleanmap_train.paths.inside`: no ``..`` or
+symlink out of it); an absolute one is read only with ``allow_absolute``
+(``--allow-absolute-paths``), as imports read them. ``save_to_disk`` embeds the bytes of every
+image it can, so only a dataset written by other means holds bare paths.
 """
 
 from __future__ import annotations
@@ -33,6 +40,8 @@ from pathlib import Path
 import numpy as np
 from PIL import Image
 
+from ..paths import PathOutsideRoot, inside
+
 #: The longest side an image is decoded at when the caller gives no ``max_side``; larger images are
 #: reduced by an integer factor before conversion (no model of this package reads more than 448 px).
 DECODE_MAX_SIDE = 4096
@@ -41,8 +50,29 @@ DECODE_MAX_SIDE = 4096
 ANIMATED_FORMATS = ("GIF", "PNG", "WEBP")
 
 
+#: What a refusal of a dataset image's absolute path suggests.
+ALLOW_ABSOLUTE_HINT = "or pass --allow-absolute-paths"
+
+
 class ImageDecodeError(ValueError):
     """An image cannot be decoded; the message names the file or dataset row."""
+
+
+def dataset_folder(ds) -> Path | None:
+    """The folder a saved dataset was loaded from (where its arrow files lie); None for a dataset
+    built in memory, whose image paths are its maker's own."""
+    files = getattr(ds, "cache_files", None) or []
+    return Path(files[0]["filename"]).parent if files else None
+
+
+def dataset_image_path(path: str, root: str | Path, where: str, *, allow_absolute: bool = False) -> Path:
+    """The file a dataset image given only by ``path`` is read from: ``root / path`` if it lies
+    inside ``root``, an absolute path as it is if ``allow_absolute``; else an
+    :class:`ImageDecodeError` ``"{where}: image '...' leads outside ..."`` (nothing is opened)."""
+    try:
+        return inside(root, path, what="image", allow_absolute=allow_absolute, hint=ALLOW_ABSOLUTE_HINT)
+    except PathOutsideRoot as e:
+        raise ImageDecodeError(f"{where}: {e}") from None
 
 
 def _default_where(source) -> str:
@@ -132,11 +162,15 @@ def _decode(im: Image.Image, where: str, mode: str, max_side: int | None) -> Ima
     return _shrink(im.convert(mode), max_side)
 
 
-def load_image(source, where: str | None = None, *, mode: str = "RGB", max_side: int | None = None) -> Image.Image:
+def load_image(source, where: str | None = None, *, mode: str = "RGB", max_side: int | None = None,
+               root: str | Path | None = None, allow_absolute: bool = False) -> Image.Image:
     """``source`` decoded as a PIL image in ``mode``, its longest side shrunk to ``max_side``.
 
     ``source``: a path, bytes, a ``datasets.Image`` value dict (bytes win over the path) or a PIL
-    image. ``where`` names the image in errors (default: its path, or "image bytes"). An image
+    image. A dict's path alone is read from inside ``root`` (the dataset's folder; an absolute one
+    only with ``allow_absolute``, see :func:`dataset_image_path`); without ``root`` it is taken as
+    it is (a dataset built in memory). ``where`` names the image in errors (default: its path, or
+    "image bytes"). An image
     larger than ``max_side`` (or :data:`DECODE_MAX_SIDE`) is reduced before it is converted; 16-bit
     images are scaled to 8 bits (see the module docstring). Raises :class:`ImageDecodeError`
     ``"{where}: cannot read image: {reason}"``.
@@ -146,7 +180,8 @@ def load_image(source, where: str | None = None, *, mode: str = "RGB", max_side:
         if source.get("bytes") is not None:
             source = source["bytes"]
         elif source.get("path"):
-            source = source["path"]
+            source = source["path"] if root is None else dataset_image_path(source["path"], root, where,
+                                                                            allow_absolute=allow_absolute)
         else:
             raise ImageDecodeError(f"{where}: cannot read image: no image data (neither bytes nor a path)")
     if isinstance(source, Image.Image):

@@ -136,13 +136,17 @@ def features_problems(features: datasets.Features) -> list[str]:
     return problems
 
 
-def validate_dataset(ds: datasets.Dataset, *, decode_images: bool = True, max_problems: int = 50) -> list[str]:
+def validate_dataset(ds: datasets.Dataset, *, decode_images: bool = True, max_problems: int = 50,
+                     allow_absolute_paths: bool = False) -> list[str]:
     """All problems of a dataset against the schema, each naming the row index and id.
 
-    Checks the features, unique non-empty ids, label ranges and metadata, and (with
-    ``decode_images``) that every image decodes. Returns at most ``max_problems`` messages;
-    an empty list means the dataset is valid.
+    Checks the features, unique non-empty ids, label ranges and metadata, that every image held
+    only as a path lies inside the dataset's folder (an absolute path only with
+    ``allow_absolute_paths``; :func:`.images.dataset_image_path`) and (with ``decode_images``)
+    that every image decodes. Returns at most ``max_problems`` messages; an empty list means the
+    dataset is valid.
     """
+    from .images import dataset_folder
     problems = features_problems(ds.features)
     if problems:
         return problems
@@ -158,26 +162,60 @@ def validate_dataset(ds: datasets.Dataset, *, decode_images: bool = True, max_pr
         seen.setdefault(row["id"], i)
         if len(problems) >= max_problems:
             return problems[:max_problems]
+    root, ids = dataset_folder(ds), table["id"]
     if decode_images:
-        ids = table["id"]
         raw = ds.cast_column("image", datasets.Image(decode=False))
         for i, item in enumerate(raw["image"]):
-            problems.extend(f"row {i} (id {ids[i]!r}): {p}" for p in _image_problems(item))
+            problems.extend(_image_problems(item, f"row {i} (id {ids[i]!r})", root, allow_absolute_paths))
+            if len(problems) >= max_problems:
+                break
+    elif root is not None:
+        for i, path in _bare_image_paths(ds):
+            problems.extend(_path_problems(path, f"row {i} (id {ids[i]!r})", root, allow_absolute_paths))
             if len(problems) >= max_problems:
                 break
     return problems[:max_problems]
 
 
-def _image_problems(item) -> Iterable[str]:
-    from .images import ImageDecodeError, load_image
+def _path_problems(path: str, where: str, root, allow_absolute: bool) -> list[str]:
+    from .images import ImageDecodeError, dataset_image_path
 
-    if item is None or (item.get("bytes") is None and item.get("path") is None):
-        return ["image is missing"]
     try:
-        load_image(item, "image")
+        dataset_image_path(path, root, where, allow_absolute=allow_absolute)
     except ImageDecodeError as e:
         return [str(e)]
     return []
+
+
+def _image_problems(item, where: str, root, allow_absolute: bool) -> Iterable[str]:
+    from .images import ImageDecodeError, load_image
+
+    if item is None or (item.get("bytes") is None and item.get("path") is None):
+        return [f"{where}: image is missing"]
+    if item.get("bytes") is None and root is not None:
+        refused = _path_problems(item["path"], where, root, allow_absolute)
+        if refused:
+            return refused
+    try:
+        load_image(item, "image", root=root, allow_absolute=allow_absolute)
+    except ImageDecodeError as e:
+        return [f"{where}: {e}"]
+    return []
+
+
+def _bare_image_paths(ds: datasets.Dataset) -> Iterable[tuple[int, str]]:
+    """``(row, path)`` of every image held as a path without bytes, read from the arrow column
+    (the image bytes are not copied)."""
+    import pyarrow.compute as pc
+
+    start = 0
+    for batch in ds.select_columns(["image"]).with_format("arrow").iter(batch_size=4096):
+        col = batch.column("image")
+        paths = pc.struct_field(col, "path")
+        bare = pc.and_(pc.is_null(pc.struct_field(col, "bytes")), pc.is_valid(paths)).to_pylist()
+        for k in (k for k, b in enumerate(bare) if b):
+            yield start + k, paths[k].as_py()
+        start += len(bare)
 
 
 def with_optional_columns(ds: datasets.Dataset) -> datasets.Dataset:

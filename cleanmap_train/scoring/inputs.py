@@ -10,7 +10,9 @@
   relative paths taken from the list's folder and refused, naming the line, if they lead out of
   it; absolute paths as written); ``id`` = the path as written;
 * a dataset saved with ``datasets.Dataset.save_to_disk`` (or a ``datasets.Dataset``); ``id`` =
-  its ``id`` column, image from its ``image`` column;
+  its ``id`` column, image from its ``image`` column; a row that holds only an image path reads
+  it from inside the dataset's folder (an absolute path only with ``allow_absolute_paths``,
+  ``--allow-absolute-paths``), else it is an error row naming the row, the file unopened;
 * a single image file; ``id`` = its file name.
 
 :meth:`ImageInputs.load` decodes one image; an unreadable one raises :class:`UnreadableImage`
@@ -26,7 +28,7 @@ from pathlib import Path
 
 from PIL import Image
 
-from ..data.images import ImageDecodeError, load_image
+from ..data.images import ImageDecodeError, dataset_folder, load_image
 from ..paths import PathOutsideRoot, inside
 
 IMAGE_EXTENSIONS = frozenset({".jpg", ".jpeg", ".png", ".bmp", ".webp", ".tif", ".tiff", ".gif"})
@@ -51,9 +53,9 @@ class InputItem:
     row: int | None = None
 
 
-def _decode(source, where: str) -> Image.Image:
+def _decode(source, where: str, **kwargs) -> Image.Image:
     try:
-        return load_image(source, where)
+        return load_image(source, where, **kwargs)
     except ImageDecodeError as e:
         raise UnreadableImage(str(e)) from None
 
@@ -61,7 +63,8 @@ def _decode(source, where: str) -> Image.Image:
 class ImageInputs:
     """An ordered, indexable collection of :class:`InputItem` that can decode each one."""
 
-    def __init__(self, items: list[InputItem], source: str, dataset=None):
+    def __init__(self, items: list[InputItem], source: str, dataset=None, *, root: Path | None = None,
+                 allow_absolute: bool = False):
         seen: dict[str, int] = {}
         for i, item in enumerate(items):
             if item.id in seen:
@@ -70,6 +73,9 @@ class ImageInputs:
         self.items = items
         self.source = source
         self._dataset = dataset
+        #: the folder a dataset's bare image paths must lie inside (None: a dataset built in memory)
+        self.root = root
+        self.allow_absolute = allow_absolute
 
     def __len__(self) -> int:
         return len(self.items)
@@ -95,11 +101,11 @@ class ImageInputs:
         if isinstance(value, dict) and value.get("bytes") is not None:
             return _decode(value["bytes"], where)
         if isinstance(value, dict) and value.get("path"):
-            return _decode(value["path"], f"{where} path {value['path']}")
+            return _decode(value, where, root=self.root, allow_absolute=self.allow_absolute)
         raise UnreadableImage(f"{where}: no image data in column 'image' (got {type(value).__name__})")
 
 
-def _from_dataset(ds, source: str) -> ImageInputs:
+def _from_dataset(ds, source: str, allow_absolute: bool) -> ImageInputs:
     import datasets
 
     for column in ("id", "image"):
@@ -111,7 +117,8 @@ def _from_dataset(ds, source: str) -> ImageInputs:
             raise InputError(f"{source}: row {i} has an empty id")
     if isinstance(ds.features["image"], datasets.Image):  # decode ourselves to report bad rows
         ds = ds.cast_column("image", datasets.Image(decode=False))
-    return ImageInputs([InputItem(str(v), row=i) for i, v in enumerate(ids)], source, dataset=ds)
+    return ImageInputs([InputItem(str(v), row=i) for i, v in enumerate(ids)], source, dataset=ds,
+                       root=dataset_folder(ds), allow_absolute=allow_absolute)
 
 
 def _from_folder(root: Path) -> ImageInputs:
@@ -151,12 +158,15 @@ def _from_list(list_file: Path) -> ImageInputs:
     return ImageInputs(items, str(list_file))
 
 
-def open_inputs(source) -> ImageInputs:
-    """Enumerate the images of ``source`` (a path, a ``datasets.Dataset``, or a list of paths)."""
+def open_inputs(source, *, allow_absolute_paths: bool = False) -> ImageInputs:
+    """Enumerate the images of ``source`` (a path, a ``datasets.Dataset``, or a list of paths).
+
+    ``allow_absolute_paths``: a saved dataset's rows may name images by absolute path (default:
+    a bare path must lie inside the dataset's folder)."""
     if isinstance(source, ImageInputs):
         return source
     if hasattr(source, "column_names") and hasattr(source, "select_columns"):
-        return _from_dataset(source, "dataset")
+        return _from_dataset(source, "dataset", allow_absolute_paths)
     if isinstance(source, (list, tuple)):
         items = [InputItem(str(p), path=Path(p)) for p in source]
         if not items:
@@ -175,7 +185,7 @@ def open_inputs(source) -> ImageInputs:
                 ds = datasets.load_from_disk(str(path))
             except Exception as e:  # corrupt arrow files or state
                 raise InputError(f"{path}: cannot load the saved dataset: {e}") from None
-            return _from_dataset(ds, str(path))
+            return _from_dataset(ds, str(path), allow_absolute_paths)
         return _from_folder(path)
     if path.suffix.lower() in IMAGE_EXTENSIONS:
         return ImageInputs([InputItem(path.name, path=path)], str(path))

@@ -37,12 +37,14 @@ def _errors():
 
 
 def score_in_processes(model_dir: str | Path, images: str | Path, out_file: str | Path, *, processes: int,
-                       config, num_workers: int = 0, progress: bool = True, threads: int = 1) -> ScoreSummary:
+                       config, num_workers: int = 0, progress: bool = True, threads: int = 1,
+                       allow_absolute_paths: bool = False) -> ScoreSummary:
     """Score the images at ``images`` (a folder, file list or ``save_to_disk`` folder) with the
     model directory ``model_dir`` into ``out_file`` in ``processes`` processes started here.
 
     ``config``: the :class:`~.settings.ScoringConfig` every process uses; ``num_workers``: the
-    DataLoader workers of each process; ``threads``: each process's intra-op threads. Returns
+    DataLoader workers of each process; ``threads``: each process's intra-op threads;
+    ``allow_absolute_paths``: as :func:`~.inputs.open_inputs` takes it. Returns
     the processes' summed :class:`ScoreSummary` (``total``, ``rows_in_file`` and the duplicates
     are the main process's). Raises what ``score_dataset`` raises for the user's errors.
     """
@@ -54,6 +56,8 @@ def score_in_processes(model_dir: str | Path, images: str | Path, out_file: str 
                 "--num-workers", str(num_workers)]
         if not progress:
             args.append("--no-progress")
+        if allow_absolute_paths:
+            args.append("--allow-absolute-paths")
         rc = launch_processes(processes, MODULE, args, threads=threads)
         found = sorted(reports.glob("rank-*.json"), key=lambda p: int(p.stem.split("-")[1]))
         got = [json.loads(p.read_text()) for p in found]
@@ -71,6 +75,7 @@ def score_in_processes(model_dir: str | Path, images: str | Path, out_file: str 
 
 def _main(argv: list[str]) -> int:
     from ..distributed import process_state
+    from .inputs import open_inputs
     from .loaders import load_scorer
     from .runner import score_dataset
     from .settings import ScoringConfig
@@ -81,6 +86,7 @@ def _main(argv: list[str]) -> int:
         p.add_argument(flag, required=True, type=Path)
     p.add_argument("--num-workers", type=int, default=0)
     p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--allow-absolute-paths", action="store_true")
     args = p.parse_args(argv)
     config = ScoringConfig.load(args.config)
     state = process_state(config.device)
@@ -88,7 +94,8 @@ def _main(argv: list[str]) -> int:
     try:
         device = str(state.device) if config.device == "auto" else config.device
         scorer = load_scorer(args.model, config=config, device=device)
-        summary = score_dataset(scorer, args.images, args.out, progress=not args.no_progress, state=state,
+        inputs = open_inputs(args.images, allow_absolute_paths=args.allow_absolute_paths)
+        summary = score_dataset(scorer, inputs, args.out, progress=not args.no_progress, state=state,
                                 num_workers=args.num_workers)
     except tuple(_errors().values()) as e:
         kind = next(name for name, cls in _errors().items() if isinstance(e, cls))
