@@ -34,7 +34,7 @@ def run_train(args) -> int:
     from ..distributed import is_main_process
     from ..locks import OutputRefused, locked_output
     from ..train import load_recipe, train
-    from ..train.checkpoint import resolve_resume
+    from ..train.checkpoint import CheckpointError, resolve_resume
 
     for item in args.overrides:
         if "=" not in item:
@@ -55,9 +55,9 @@ def run_train(args) -> int:
     if not Path(recipe.data.path).exists():
         raise UsageError(f"data {recipe.data.path}: no such dataset directory")
     out = Path(recipe.run.output_dir)
-    try:  # before the lock and any work: a --resume without a checkpoint is the user's error
+    try:  # before the lock and any work: a --resume without a usable checkpoint is the user's error
         resolve_resume(args.resume, out)
-    except FileNotFoundError as e:
+    except (FileNotFoundError, CheckpointError) as e:
         raise UsageError(str(e)) from None
     try:
         with locked_output(out, is_main=is_main_process(),

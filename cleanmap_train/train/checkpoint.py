@@ -10,14 +10,22 @@ renamed when complete, so a checkpoint directory is complete or absent.
 Only trained parameters (and buffers) go into the accelerate state: the frozen base is rebuilt
 by the run itself (random init from the seed, or the same pretrained files), so a 7B checkpoint
 is megabytes of LoRA and projector, not 13 GB of frozen weights. Loading checks the keys strictly.
+
+Before a resume starts, :func:`check_resumable` reads the optimizer, scheduler and RNG states as
+``accelerate`` will (its ``load``: ``torch.load(weights_only=True)``, nothing unpickled) and checks
+that the RNG states are ones it can restore: ``load_state`` skips a broken RNG file without a word,
+and the resumed run would then differ from the uninterrupted one. A file that fails is a
+:class:`CheckpointError` naming it.
 """
 
 from __future__ import annotations
 
 import json
 import os
+import random
 import re
 import shutil
+import warnings
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -25,6 +33,15 @@ from safetensors.torch import load_file
 
 CHECKPOINT_RE = re.compile(r"^checkpoint-(\d+)$")
 STATE_NAME = "trainer_state.json"
+#: accelerate's state files that a resume reads with ``torch.load`` (``random_states_<process>.pkl``
+#: beside them), and the RNG states each of those holds.
+TORCH_STATE_FILES = ("optimizer.bin", "scheduler.bin")
+RNG_STATE_GLOB = "random_states_*.pkl"
+RNG_KEYS = ("random_state", "numpy_random_seed", "torch_manual_seed")
+
+
+class CheckpointError(ValueError):
+    """A checkpoint file that a resume cannot use; the message names the file and why."""
 
 
 @dataclass
@@ -61,18 +78,89 @@ def list_checkpoints(output_dir: Path) -> list[Path]:
 
 
 def resolve_resume(resume: str | bool | None, output_dir: Path) -> Path | None:
-    """``--resume`` (True = the latest in ``output_dir``, or a path) -> a checkpoint directory."""
+    """``--resume`` (True = the latest in ``output_dir``, or a path) -> a checkpoint directory,
+    whose states are checked (:func:`check_resumable`: a :class:`CheckpointError` names a broken file)."""
     if resume in (None, False):
         return None
     if resume is True or resume == "latest":
         ckpts = list_checkpoints(output_dir)
         if not ckpts:
             raise FileNotFoundError(f"--resume: no checkpoint-N directory in {output_dir}")
-        return ckpts[-1]
-    path = Path(resume)
-    if not (path / STATE_NAME).is_file():
-        raise FileNotFoundError(f"--resume {path}: not a complete training checkpoint (no {STATE_NAME})")
+        path = ckpts[-1]
+    else:
+        path = Path(resume)
+        if not (path / STATE_NAME).is_file():
+            raise FileNotFoundError(f"--resume {path}: not a complete training checkpoint (no {STATE_NAME})")
+    check_resumable(path)
     return path
+
+
+def _unpickling_reason(error: Exception) -> str:
+    """The cause of a failed weights-only ``torch.load`` in a few words: the refused global or
+    opcode (torch's own text goes on to suggest ``weights_only=False``, which this project never uses)."""
+    text = str(error)
+    m = re.search(r"WeightsUnpickler error:\s*(.+?)(?:\n\s*\n|Check the documentation|$)", text, re.S)
+    if m:
+        reason = " ".join(m.group(1).split())
+        return reason.split(". ")[0].rstrip(".")
+    if isinstance(error, EOFError) or not text.strip():
+        return "empty or cut short"
+    return f"{type(error).__name__}: {' '.join(text.split())[:160]}"
+
+
+def _load_state_file(path: Path):
+    """``path`` read as accelerate's ``load_state`` reads it (weights only)."""
+    from accelerate.utils import load
+
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # torch warns about the pickle protocol of a foreign file
+            return load(path, map_location="cpu")
+    except Exception as e:  # noqa: BLE001 - torch raises many types for a file that is no torch state
+        raise CheckpointError(f"{path}: not a weights-only torch state ({_unpickling_reason(e)}); "
+                              "resume from another checkpoint") from None
+
+
+def _check_rng_states(path: Path, states) -> None:
+    """Raise :class:`CheckpointError` unless ``states`` restores every RNG ``load_state`` sets
+    (tried on fresh generators: the process's own are untouched)."""
+    import numpy as np
+    import torch
+
+    if not isinstance(states, dict) or not all(k in states for k in RNG_KEYS):
+        have = sorted(states) if isinstance(states, dict) else type(states).__name__
+        raise CheckpointError(f"{path}: not accelerate's RNG states (needs {', '.join(RNG_KEYS)}; holds {have}); "
+                              "resume from another checkpoint")
+    try:
+        random.Random().setstate(states["random_state"])
+        np.random.RandomState().set_state(states["numpy_random_seed"])
+        torch.Generator().set_state(states["torch_manual_seed"])
+        for key, value in states.items():  # the accelerator's: one state per device
+            if key.startswith("torch_") and key.endswith("_manual_seed") and key != "torch_manual_seed":
+                for state in value if isinstance(value, (list, tuple)) else [value]:
+                    if not (isinstance(state, torch.Tensor) and state.dtype == torch.uint8):
+                        raise TypeError(f"{key} holds {type(state).__name__}, not a byte tensor")
+    except (TypeError, ValueError, RuntimeError, IndexError) as e:
+        raise CheckpointError(f"{path}: an RNG state this run cannot restore ({' '.join(str(e).split())[:160]}); "
+                              "resume from another checkpoint") from None
+
+
+def check_resumable(checkpoint: Path) -> None:
+    """Read the checkpoint's optimizer, scheduler and RNG states as ``load_state`` will and check
+    them (see the module docstring). Raises :class:`CheckpointError` naming the first file that
+    is missing, is not a weights-only torch file, or holds RNG states that cannot be restored."""
+    checkpoint = Path(checkpoint)
+    for name in TORCH_STATE_FILES:
+        path = checkpoint / name
+        if not path.is_file():
+            raise CheckpointError(f"{path}: missing; {checkpoint} is not a complete training checkpoint")
+        _load_state_file(path)
+    rng = sorted(checkpoint.glob(RNG_STATE_GLOB))
+    if not rng:
+        raise CheckpointError(f"{checkpoint / 'random_states_0.pkl'}: missing; a resume without the RNG states "
+                              "would not continue the run")
+    for path in rng:
+        _check_rng_states(path, _load_state_file(path))
 
 
 def frozen_parameter_names(model) -> set[str]:
