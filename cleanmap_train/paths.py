@@ -5,11 +5,13 @@ files by path. Such a path is untrusted input: ``../../home/me/.ssh/id_rsa`` or 
 ``/etc`` would make the package read a file the user never meant to hand it. :func:`inside`
 resolves a path given relative to its root (symlinks followed) and refuses it unless the result
 lies inside the root; an absolute path is refused unless the caller allows it (where the format
-documents absolute paths and the user asked for them).
+documents absolute paths and the user asked for them). A folder scan names files too: its links
+that lead out of the folder are refused by :func:`refuse_links_out`.
 """
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from pathlib import Path
 
 
@@ -42,3 +44,11 @@ def inside(root: str | Path, entry: str | Path, *, what: str = "path", allow_abs
         raise PathOutsideRoot(f"{what} {str(entry)!r} leads outside {root} (to {target}); "
                               "paths read from a file must stay inside their root")
     return target
+
+
+def refuse_links_out(root: str | Path, files: Iterable[str | Path], *, what: str = "image") -> None:
+    """:class:`PathOutsideRoot` for the first of ``files`` (found by scanning the folder ``root``)
+    that is a symbolic link leading out of ``root``; a link that leads to no file is the caller's."""
+    for p in map(Path, files):
+        if p.is_symlink() and p.exists():
+            inside(root, p.relative_to(root), what=what)

@@ -115,6 +115,7 @@ def run_import_lane_masks(args) -> int:
     from ..data.images import ImageDecodeError
     from ..data.lane_importers import LaneLabelError, instance_mask_row
     from ..data.photos import IMAGE_SUFFIXES
+    from ..paths import PathOutsideRoot, refuse_links_out
     from . import UsageError
 
     for flag, d in (("--images", args.images), ("--masks", args.masks)):
@@ -122,6 +123,11 @@ def run_import_lane_masks(args) -> int:
             raise UsageError(f"{flag} {d}: no such folder")
     masks = {p.stem: p for p in sorted(args.masks.iterdir()) if p.suffix.lower() in IMAGE_SUFFIXES}
     photos = [p for p in sorted(args.images.iterdir()) if p.suffix.lower() in IMAGE_SUFFIXES]
+    try:
+        refuse_links_out(args.images, photos)
+        refuse_links_out(args.masks, masks.values(), what="mask")
+    except PathOutsideRoot as e:
+        raise UsageError(f"{e} (a link out of the folder is not followed)") from None
     unpaired = [p.name for p in photos if p.stem not in masks]
     if unpaired:
         raise UsageError(f"--masks {args.masks}: no mask for {', '.join(unpaired[:5])}"

@@ -28,6 +28,7 @@ import cv2
 import datasets
 import numpy as np
 
+from ..paths import PathOutsideRoot, refuse_links_out
 from .conditions import DEFAULT_MIX, check_conditions, check_mix, condition_cycle, sample_plan
 from .describe import describe_conditions
 from .frame import Frame, to_float, to_uint8
@@ -76,7 +77,8 @@ def pair_images_and_masks(images_dir: str | Path, masks_dir: str | Path,
                           mask_kind: str = "lane") -> list[PhotoPair]:
     """Pair every image of ``images_dir`` with the mask of the same file stem in ``masks_dir``.
 
-    Raises :class:`PhotoError` for a missing folder, no images, or an image without a mask.
+    Raises :class:`PhotoError` for a missing folder, no images, an image without a mask, or a
+    symbolic link that leads out of its folder.
     """
     if mask_kind not in MASK_KINDS:
         raise ValueError(f"mask_kind must be one of {MASK_KINDS}, got {mask_kind!r}")
@@ -88,6 +90,11 @@ def pair_images_and_masks(images_dir: str | Path, masks_dir: str | Path,
     if not images:
         raise PhotoError(f"{images_dir}: no images ({', '.join(IMAGE_SUFFIXES)})")
     masks = {p.stem: p for p in masks_dir.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES}
+    try:
+        refuse_links_out(images_dir, images)
+        refuse_links_out(masks_dir, masks.values(), what="mask")
+    except PathOutsideRoot as e:
+        raise PhotoError(f"{e} (a link out of the folder is not followed)") from None
     missing = [p.name for p in images if p.stem not in masks]
     if missing:
         raise PhotoError(f"{masks_dir}: no mask for image(s) {', '.join(missing)} (pairs are matched by file stem)")

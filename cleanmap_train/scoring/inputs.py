@@ -29,7 +29,7 @@ from pathlib import Path
 from PIL import Image
 
 from ..data.images import ImageDecodeError, dataset_folder, load_image
-from ..paths import PathOutsideRoot, inside
+from ..paths import PathOutsideRoot, inside, refuse_links_out
 
 IMAGE_EXTENSIONS = frozenset({".jpg", ".jpeg", ".png", ".bmp", ".webp", ".tif", ".tiff", ".gif"})
 #: Files that mark a ``save_to_disk`` dataset folder.
@@ -127,13 +127,11 @@ def _from_folder(root: Path) -> ImageInputs:
                    and not any(part.startswith(".") for part in p.relative_to(root).parts))
     if not files:
         raise InputError(f"{root}: no image files ({', '.join(sorted(IMAGE_EXTENSIONS))}) in this folder")
-    for p in files:
-        if p.is_symlink() and p.is_file():  # one that leads to no file becomes an error row
-            try:
-                inside(root, p.relative_to(root), what="image")
-            except PathOutsideRoot as e:
-                raise InputError(f"{root}: {e} (a link out of the folder is not followed; name its target "
-                                 "in a file list)") from None
+    try:  # a link that leads to no file becomes an error row
+        refuse_links_out(root, files)
+    except PathOutsideRoot as e:
+        raise InputError(f"{root}: {e} (a link out of the folder is not followed; name its target "
+                         "in a file list)") from None
     return ImageInputs([InputItem(p.relative_to(root).as_posix(), path=p) for p in files], str(root))
 
 

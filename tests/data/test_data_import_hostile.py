@@ -117,3 +117,26 @@ def test_a_line_that_is_not_utf8_is_one_rejected_row(layout, tmp_path, capsys, s
     assert main([*args, "--skip-invalid"]) == 0
     assert "imported 2, rejected 1" in capsys.readouterr().out
     assert json.loads((out / "rejected.jsonl").read_text())["line"] == bad_line
+
+
+@pytest.mark.parametrize("linked", ["images", "masks"])
+def test_photo_folders_refuse_a_link_out_of_the_folder(tmp_path, capsys, linked):
+    from cleanmap_train.data.photos import PhotoError, pair_images_and_masks
+
+    images, masks = tmp_path / "images", tmp_path / "masks"
+    images.mkdir(), masks.mkdir()
+    for d in (images, masks):
+        Image.new("L", (16, 8)).save(d / "a.png")
+    Image.new("L", (16, 8)).save(tmp_path / "elsewhere.png")
+    (tmp_path / linked / "b.png").symlink_to(tmp_path / "elsewhere.png")
+    Image.new("L", (16, 8)).save((masks if linked == "images" else images) / "b.png")
+    what = "image" if linked == "images" else "mask"
+    want = (f"{what} 'b.png' leads outside {tmp_path / linked} (to {tmp_path / 'elsewhere.png'}); paths read from "
+            "a file must stay inside their root (a link out of the folder is not followed)")
+    with pytest.raises(PhotoError) as err:  # cleanmap data degrade
+        pair_images_and_masks(images, masks)
+    assert str(err.value) == want
+    assert main(["data", "import-lane-masks", "--images", str(images), "--masks", str(masks),
+                 "--out", str(tmp_path / "out")]) == 2
+    assert capsys.readouterr().err.strip() == f"cleanmap data: error: {want}"
+    assert not (tmp_path / "out").exists()
