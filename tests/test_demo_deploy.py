@@ -17,7 +17,7 @@ from cleanmap_train.config import from_dict
 from cleanmap_train.data.real_split import heldout_photos
 from cleanmap_train.data.synth import generate_dataset
 from cleanmap_train.demo import DemoConfig, StageContext
-from cleanmap_train.demo.deploy_stage import deploy_markdown, deploy_summary, expected_score, stage_deploy
+from cleanmap_train.demo.deploy_stage import deploy_markdown, deploy_summary, stage_deploy
 from cleanmap_train.demo.pipeline import build_stages
 from cleanmap_train.demo.real_photos import (
     DEGRADED_SCORES,
@@ -42,9 +42,15 @@ TINY = {
     "train": {"overrides": ["model.overrides.vision.image_size=64"]},
     "real": {"max_photos": 2, "degradations": {"fog": {"operator": "fog"}}, "severities": [3, 9], "max_side": 128},
     "deploy": {"steps": 2, "batch_size": 8, "max_train_rows": 16, "timing_images": 4,
-               "overrides": ["model.overrides.vision.timm_kwargs.channels=[8,16,32,64]",
+               "overrides": ["model.architecture=student_resnet10t_half", "model.init=random",
+                             "model.overrides.vision.image_size=64",
+                             "model.overrides.vision.timm_kwargs.channels=[8,16,32,64]",
                              "model.overrides.vision.timm_kwargs.stem_width=8", "optim.lr=1.0e-2"]},
 }
+
+
+def expected_score(row: dict, key: str) -> float:
+    return float(np.dot(row["distributions"][key], np.arange(11)))
 
 
 def _prepared_run(out, config: DemoConfig):
@@ -91,12 +97,20 @@ def test_deploy_stage_reports_what_its_rows_say(deployed):
             want = spearmanr([expected_score(student[i], k) for i in ids], [expected_score(teacher[i], k) for i in ids])[0]
             got = m["heldout"]["expected_score_srcc"][k]
             assert (got is None and np.isnan(want)) or got == pytest.approx(want, abs=1e-9)
+        equal = np.mean([student[i]["visibility"] == teacher[i]["visibility"] for i in ids])
+        assert m["heldout"]["s_l_equal"] == pytest.approx(equal) and 0 <= m["real"]["s_l_equal"] <= 1
         assert m["ms_per_image_batch1"] > 0 and m["images_per_second_batch32"] > 0
         assert m["speedup_batch32"] == pytest.approx(m["images_per_second_batch32"]
                                                      / rep["forms"]["teacher"]["images_per_second_batch32"])
         assert m["bytes_on_disk"] == (out / "deploy" / slug / json.loads(
             (out / "deploy" / slug / "config.json").read_text())["onnx"]["file"]).stat().st_size
     assert rep["forms"]["ONNX float32"]["export_parity_max_abs_delta_p"] <= 1e-4
+    f32 = {r["id"]: r for r in read_jsonl(out / "deploy" / "onnx_heldout.jsonl")}
+    i8 = {r["id"]: r for r in read_jsonl(out / "deploy" / "onnx_int8_heldout.jsonl")}
+    want = max(max(abs(f32[i]["c_l"] - i8[i]["c_l"]), *np.abs(np.subtract(f32[i]["distributions"][k],
+                                                                          i8[i]["distributions"][k])))
+               for i in f32 for k in keys)
+    assert rep["forms"]["ONNX int8 (static)"]["max_abs_delta_p_vs_float32"] == pytest.approx(want)
     assert rep["forms"]["ONNX int8 (static)"]["bytes_on_disk"] < rep["forms"]["ONNX float32"]["bytes_on_disk"]
     assert rep["forms"]["teacher"]["bytes_on_disk"] > rep["forms"]["ONNX float32"]["bytes_on_disk"]
     md = (out / "deploy" / "report.md").read_text()
@@ -110,7 +124,7 @@ def test_deploy_stage_reports_what_its_rows_say(deployed):
 def test_deploy_stage_is_registered_after_the_scoring_stages():
     stages = {s.name: s for s in build_stages()}
     names = list(stages)
-    assert names.index("deploy") == len(names) - 2 and names[-1] == "readme" and "deploy" in stages["readme"].depends
+    assert names.index("deploy") < names.index("readme") and names[-1] == "readme" and "deploy" in stages["readme"].depends
     assert set(stages["deploy"].depends) == {"data", "export", "score", "real_photos"}
     assert "deploy" in stages["deploy"].sections
 

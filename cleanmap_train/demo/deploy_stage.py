@@ -7,7 +7,8 @@ once per image, then KD + CE on the demo's training images) for ``deploy.steps``
 ONNX (float32, and the static int8 form when ``deploy.quantize``), and run through ``score_dataset``
 on the synthetic held-out set and on the held-out real photos and their degraded copies of the
 real-photo stage (the same pixels, rendered again). Beside the teacher's rows of those images it
-reports, per form: SRCC of E[S] per factor and of DPCS against the teacher, ms per image at
+reports, per form: SRCC of E[S] per factor and of DPCS against the teacher, the share of images
+whose S_L equals the teacher's (:mod:`cleanmap_train.evaluation.agreement`), ms per image at
 batch 1, images per second at batch 32 (the teacher's too, every form in this process in turn on
 the same decoded held-out images, ``deploy.threads`` threads) and the weights' size on disk.
 Writes ``deploy/report.json`` and ``deploy/report.md``; the student run is ``deploy/train``, the
@@ -22,8 +23,6 @@ import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
-
 from ..config import ConfigError
 from ..jsonl import read_jsonl
 from ..scoring.speed import THROUGHPUT_BATCH, scorer_speed, warm_up
@@ -36,39 +35,36 @@ AGREEMENT_TARGET = 0.95
 
 
 def distill_recipe(ctx: StageContext):
-    """The distillation recipe of the stage: the YAML, the stage's sizes, then ``deploy.overrides``."""
+    """The distillation recipe of the stage: the YAML, the stage's sizes, then ``deploy.overrides``.
+
+    The student's input side is its architecture's (chosen by measured agreement and speed, see
+    docs/deployment_student.md), not the teacher's: the images are resized by its own transform."""
     from ..train import load_recipe
-    from .stages import MODEL_DIR, TRAIN_DIR, recipe_image_size
+    from .stages import MODEL_DIR, TRAIN_DIR
 
     d = ctx.config.deploy
     sizes = [f"distill.teacher={ctx.path(MODEL_DIR)}", f"data.path={ctx.path(TRAIN_DIR)}",
              f"run.output_dir={ctx.path(REPORT_DIR, 'train')}", f"run.max_steps={d.steps}",
              f"run.batch_size={d.batch_size}", f"run.eval_steps={d.steps}", "run.save_steps=null",
-             f"model.overrides.vision.image_size={recipe_image_size(ctx.config)}",
              f"data.max_train_rows={d.max_train_rows}", "data.eval_max_rows=64", "run.progress_bar=false",
              f"run.cpu_threads={d.threads}", "tracking.report_to=[]"]
     return load_recipe(resolve_path(d.recipe), sizes + list(d.overrides))
 
 
-def expected_score(row: dict, key: str) -> float:
-    """E[S] of one factor's 11-way answer distribution in a scored row."""
-    return float(np.dot(row["distributions"][key], np.arange(11)))
-
-
 def agreement(teacher: dict[str, dict], student: dict[str, dict], keys: tuple[str, ...]) -> dict:
-    """SRCC against the teacher over the ids both scored: E[S] per factor, DPCS; n."""
-    from ..evaluation.metrics import srcc_or_none
+    """Over the ids both scored: SRCC of E[S] per factor and of DPCS, the S_L-equal share; n
+    (:func:`cleanmap_train.evaluation.agreement.agreement_by_id`)."""
+    from ..evaluation.agreement import agreement_by_id
 
-    ids = sorted(set(teacher) & set(student))
-    if not ids:
-        raise ValueError("no image was scored by both the teacher and the student")
+    return agreement_by_id(teacher, student, keys)
 
-    def srcc(f) -> float | None:
-        return srcc_or_none(np.array([f(student[i]) for i in ids]), np.array([f(teacher[i]) for i in ids]))
 
-    factors = {k: srcc(lambda r, k=k: expected_score(r, k)) for k in keys}
-    return {"n": len(ids), "expected_score_srcc": factors, "dpcs_srcc": srcc(lambda r: float(r["dpcs"])),
-            "min_factor_srcc": min((v for v in factors.values() if v is not None), default=None)}
+def max_delta_p(a: dict[str, dict], b: dict[str, dict], keys: tuple[str, ...]) -> float:
+    """The largest |P_a - P_b| over the ids both scored, every factor's 11 answers and C_L."""
+    ids = sorted(set(a) & set(b))
+    return max(max(abs(a[i]["c_l"] - b[i]["c_l"]), *(abs(x - y) for k in keys
+                   for x, y in zip(a[i]["distributions"][k], b[i]["distributions"][k], strict=True)))
+               for i in ids)
 
 
 def timings(scorers: dict, images: list, threads: int) -> dict[str, dict]:
@@ -171,14 +167,18 @@ def stage_deploy(ctx: StageContext) -> dict:
     table: dict[str, dict] = {"teacher": {"bytes_on_disk": _size(teacher_dir)}}
     with tempfile.TemporaryDirectory() as tmp:
         real_inputs, teacher_real, n_clear = _real_images(ctx, Path(tmp))
+        rows = {}
         for name, scorer in students.items():
             slug = forms[name].name
+            rows[name] = _score(scorer, heldout, report_dir / f"{slug}_heldout.jsonl")
             table[name] = {
                 "bytes_on_disk": scorer.onnx_file.stat().st_size, "export_parity_max_abs_delta_p": exports[name],
-                "heldout": agreement(teacher_heldout, _score(scorer, heldout, report_dir / f"{slug}_heldout.jsonl"),
-                                     keys),
+                "heldout": agreement(teacher_heldout, rows[name], keys),
                 "real": agreement(teacher_real, _score(scorer, real_inputs, report_dir / f"{slug}_real.jsonl"),
                                   keys)}
+    first = next(iter(students))
+    for name in list(students)[1:]:  # the int8 form against float32 on the same held-out images
+        table[name]["max_abs_delta_p_vs_float32"] = max_delta_p(rows[first], rows[name], keys)
     n_time = min(d.timing_images, len(heldout))
     images = [heldout[i]["image"].convert("RGB") for i in range(n_time)]
     for name, t in timings({"teacher": teacher, **students}, images, d.threads).items():
@@ -188,7 +188,9 @@ def stage_deploy(ctx: StageContext) -> dict:
         table[name]["speedup_batch32"] = table[name]["images_per_second_batch32"] / base
     rep = {"enabled": True, "student": {"architecture": recipe.model.architecture, "steps": result.global_step,
                                         "batch_size": recipe.run.batch_size, "train_seconds": round(train_seconds, 1),
-                                        "image_size": recipe_size(recipe), "kd_ratio": recipe.distill.kd_ratio,
+                                        "image_size": student_size(recipe), "init": recipe.model.init,
+                                        "kd_ratio": recipe.distill.kd_ratio,
+                                        "clarity_logit_weight": recipe.distill.clarity_logit_weight,
                                         "train_rows": d.max_train_rows},
            "factors": list(keys), "n_heldout": len(heldout), "n_real": len(teacher_real), "n_real_clear": n_clear,
            "timing": {"images": n_time, "threads": d.threads, "throughput_batch": THROUGHPUT_BATCH},
@@ -198,14 +200,16 @@ def stage_deploy(ctx: StageContext) -> dict:
     for name in students:
         m = table[name]
         ctx.say(f"{name}: DPCS SRCC vs teacher {_f(m['heldout']['dpcs_srcc'])} held-out, {_f(m['real']['dpcs_srcc'])} "
-                f"real; {m['ms_per_image_batch1']:.2f} ms/image, {m['images_per_second_batch32']:.0f} images/s "
+                f"real; S_L equal {_f(m['heldout']['s_l_equal'])} held-out, {_f(m['real']['s_l_equal'])} real; {m['ms_per_image_batch1']:.2f} ms/image, {m['images_per_second_batch32']:.0f} images/s "
                 f"({m['speedup_batch32']:.1f}x the teacher), {m['bytes_on_disk'] / 1e6:.2f} MB")
     return rep
 
 
-def recipe_size(recipe) -> int | None:
-    """The student's input side from the recipe's overrides (None: the architecture's)."""
-    return (recipe.model.overrides.get("vision") or {}).get("image_size")
+def student_size(recipe) -> int:
+    """The student's input side: its architecture's, after the recipe's overrides."""
+    from ..distill.student import load_student_architecture
+
+    return load_student_architecture(recipe.model.architecture, recipe.model.overrides).vision.image_size
 
 
 def _f(v, d: int = 3) -> str:
@@ -217,29 +221,36 @@ def deploy_markdown(rep: dict) -> list[str]:
     if not rep.get("enabled"):
         return ["The deploy stage is off (`deploy.enabled=false`)."]
     s, t = rep["student"], rep["timing"]
-    lines = [f"A `{s['architecture']}` student (input {s['image_size']} px) distilled from the demo's model for "
-             f"{s['steps']} steps of {s['batch_size']} images ({s['train_seconds']:.0f} s, kd_ratio {s['kd_ratio']}, "
-             f"at most {s['train_rows']} training images), exported to ONNX. Agreement = SRCC against the teacher's "
+    lines = [f"A `{s['architecture']}` student (input {s['image_size']} px, {s.get('init', 'random')} start) distilled "
+             f"from the demo's model for {s['steps']} steps of {s['batch_size']} images ({s['train_seconds']:.0f} s, "
+             f"kd_ratio {s['kd_ratio']}, clarity_logit_weight {s.get('clarity_logit_weight', 0.0)}, at most "
+             f"{s['train_rows']} training images), exported to ONNX. Agreement = SRCC against the teacher's "
              f"rows of the same images: E[S] per factor (the lowest of the {len(rep['factors'])} factors shown) and "
-             f"DPCS, on the {rep['n_heldout']} synthetic held-out images and on the {rep['n_real']} held-out real "
+             f"DPCS, and the share of images whose S_L = round(10 C_L) equals the teacher's, on the {rep['n_heldout']} synthetic held-out images and on the {rep['n_real']} held-out real "
              f"images ({rep['n_real_clear']} photos and their degraded copies). Speed: {t['images']} held-out images, "
              f"{t['threads']} thread(s), every form in one process in turn, on shared CPU cores (a rough figure). "
              f"Target: SRCC >= {rep['target']}.", "",
              "| form | MB | ms/image (b=1) | images/s (b=32) | x teacher | DPCS SRCC held-out | min E[S] SRCC "
-             "held-out | DPCS SRCC real | min E[S] SRCC real |", "|---|---|---|---|---|---|---|---|---|"]
+             "held-out | S_L equal held-out | DPCS SRCC real | min E[S] SRCC real | S_L equal real |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
     for name, m in rep["forms"].items():
         if name == "teacher":
             lines.append(f"| teacher (exported MLLM) | {m['bytes_on_disk'] / 1e6:.2f} | {m['ms_per_image_batch1']:.2f} | "
-                         f"{m['images_per_second_batch32']:.0f} | 1.0 | 1 | 1 | 1 | 1 |")
+                         f"{m['images_per_second_batch32']:.0f} | 1.0 | 1 | 1 | 1 | 1 | 1 | 1 |")
             continue
         h, r = m["heldout"], m["real"]
         lines.append(f"| student {name} | {m['bytes_on_disk'] / 1e6:.2f} | {m['ms_per_image_batch1']:.2f} | "
                      f"{m['images_per_second_batch32']:.0f} | {m['speedup_batch32']:.1f} | {_f(h['dpcs_srcc'])} | "
-                     f"{_f(h['min_factor_srcc'])} | {_f(r['dpcs_srcc'])} | {_f(r['min_factor_srcc'])} |")
+                     f"{_f(h['min_factor_srcc'])} | {_f(h.get('s_l_equal'))} | {_f(r['dpcs_srcc'])} | "
+                     f"{_f(r['min_factor_srcc'])} | {_f(r.get('s_l_equal'))} |")
     name = next(n for n in rep["forms"] if n != "teacher")
     per = rep["forms"][name]["heldout"]["expected_score_srcc"]
     lines += ["", f"E[S] SRCC per factor, {name}, held-out: "
               + ", ".join(f"{k} {_f(v)}" for k, v in per.items()) + "."]
+    for n, m in rep["forms"].items():
+        if "max_abs_delta_p_vs_float32" in m:
+            lines.append(f"{n} against ONNX float32 on the held-out images: largest |delta P| over every answer "
+                         f"probability and C_L {m['max_abs_delta_p_vs_float32']:.4f}.")
     return lines
 
 
@@ -248,6 +259,7 @@ def deploy_summary(rep: dict) -> dict:
     return {"student": rep["student"], "target": rep["target"], "forms": {
         name: {"dpcs_srcc_heldout": m["heldout"]["dpcs_srcc"], "min_factor_srcc_heldout": m["heldout"]["min_factor_srcc"],
                "dpcs_srcc_real": m["real"]["dpcs_srcc"], "min_factor_srcc_real": m["real"]["min_factor_srcc"],
+               "s_l_equal_heldout": m["heldout"].get("s_l_equal"), "s_l_equal_real": m["real"].get("s_l_equal"),
                "ms_per_image_batch1": m["ms_per_image_batch1"], "speedup_batch32": m["speedup_batch32"],
                "megabytes": m["bytes_on_disk"] / 1e6}
         for name, m in rep["forms"].items() if name != "teacher"}}

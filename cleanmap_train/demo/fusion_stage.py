@@ -13,6 +13,13 @@ same simulated traversals (same seed, same lane geometry; see
 
 It writes ``fusion/traversals.jsonl`` (per traversal: qualities, conditions, model and oracle
 DPCS per image), ``fusion/compare.md`` / ``compare.json`` and ``fusion/traversal_examples.png``.
+
+:func:`stage_fusion_student` (after the deploy stage) adds the ``student`` rows: the same
+traversals and rendered images scored by the deploy stage's ONNX student (float32 and int8),
+judged by the maps it picks against the teacher's
+(:func:`cleanmap_train.fusion.compare_sources.compare_sources`): per policy each source's AME with
+its bootstrap interval, the share of link areas whose seq-k pick is the same, the mean overlap of
+the picks. Writes ``fusion/student_compare.{json,md}``.
 """
 
 from __future__ import annotations
@@ -116,3 +123,63 @@ def stage_fusion(ctx: StageContext) -> dict:
                                                              if m.get(p) is not None))
     ctx.say(f"model vs oracle DPCS on the fusion images: SRCC {agreement['image_srcc_model_vs_oracle']}")
     return summary
+
+
+STUDENT_FORMS = {"student ONNX float32": "onnx", "student ONNX int8": "onnx_int8"}
+
+
+def teacher_replay(ctx: StageContext):
+    """The teacher's confidences of the fusion stage's traversals (``fusion/traversals.jsonl``),
+    clipped to [0, 10] as the fusion stage used them."""
+    import numpy as np
+
+    from ..fusion.model_confidence import ReplayConfidence
+    from ..jsonl import read_jsonl
+
+    records = read_jsonl(ctx.path("fusion", "traversals.jsonl"))
+    return ReplayConfidence({r["local_map_id"]: np.clip(r["model_dpcs"], 0.0, 10.0) for r in records},
+                            name="teacher DPCS of the fusion stage")
+
+
+def stage_fusion_student(ctx: StageContext) -> dict:
+    """The student's rows beside the teacher's on the fusion stage's traversals (see the module)."""
+    from ..distill.onnx_scorer import OnnxStudentScorer
+    from ..fusion.compare_sources import compare_sources, comparison_markdown
+    from ..fusion.reproduce import ReproduceConfig
+    from ..scoring import ScoringConfig
+    from .deploy_stage import REPORT_DIR
+    from .stages import MODEL_DIR
+
+    s, d = ctx.config.fusion, ctx.config.deploy
+    out_json, out_md = ctx.path("fusion", "student_compare.json"), ctx.path("fusion", "student_compare.md")
+    out_json.parent.mkdir(parents=True, exist_ok=True)
+    forms = {name: ctx.path(REPORT_DIR, slug) for name, slug in STUDENT_FORMS.items()
+             if (ctx.path(REPORT_DIR, slug) / "config.json").is_file()}
+    if not d.enabled or not forms:
+        rep = {"enabled": False}
+        out_json.write_text(json.dumps(rep, indent=2) + "\n")
+        out_md.write_text("No student: the deploy stage is off (`deploy.enabled=false`).\n")
+        return rep
+    config = ScoringConfig.for_directory(ctx.path(MODEL_DIR), batch_size=ctx.config.score.batch_size)
+    size = recipe_image_size(ctx.config)
+    sources = {"teacher": teacher_replay(ctx)}
+    for name, path in forms.items():  # the same rendered images (seeded by traversal), scored by the student
+        sources[name] = ModelConfidence(OnnxStudentScorer(path, config, threads=d.threads), size)
+    n_img = s.n_link_areas * s.maps_per_area * s.images_per_map
+    ctx.say(f"scoring the fusion stage's {n_img} rendered images with {len(forms)} student form(s), then ICP + DBSCAN "
+            "for every policy per source")
+    result = compare_sources(resolve_path(s.map), sources, seeds=(s.seed,), n_link_areas=s.n_link_areas,
+                             maps_per_area=s.maps_per_area, images_per_map=s.images_per_map,
+                             config=ReproduceConfig(), engine=s.engine)  # the fusion stage's settings
+    words = {"teacher": "the exported model's DPCS (the fusion stage's `model` row)",
+             **{n: "the deploy stage's student, same rendered images" for n in forms}}
+    rep = {k: v for k, v in result.items() if k != "rows"}
+    out_json.write_text(json.dumps(rep, indent=2) + "\n")
+    out_md.write_text("\n".join(["# Fusion: the student's picks beside the teacher's", "",
+                                  *comparison_markdown(result, words), ""]))
+    for name in forms:
+        v = rep["sources"][name]["versus_reference"]
+        ctx.say(f"{name}: seq1 pick equal in {v['seq1']['pick_equal']:.0%} of link areas, seq3 overlap "
+                f"{v['seq3']['pick_overlap']:.0%}; AME inside the teacher's interval: "
+                + ", ".join(f"{p} {'yes' if x['ame_inside_reference_interval'] else 'no'}" for p, x in v.items()))
+    return rep

@@ -6,6 +6,7 @@ entry point and accelerate loop as the MLLM; this section says which teacher it 
 how the loss mixes the teacher's distributions with the labels::
 
     loss = kd_ratio * T^2 * KL(teacher_T || student_T) + (1 - kd_ratio) * CE(labels)
+           + clarity_logit_weight * (clear_logit - logit(C_L_teacher))^2
 
 The section is registered with the ``distill`` training kind (:mod:`.kind`), through which the
 recipe parses it; kept free of heavy imports, so reading a recipe loads no model code.
@@ -28,6 +29,9 @@ class DistillSection:
             :func:`cleanmap_train.scoring.load_scorer` opens). Frozen and run in inference mode, once per image.
         kd_ratio: weight of the distillation term; ``1 - kd_ratio`` weighs the cross-entropy on
             the labels (rows without a label for a factor contribute no CE for it).
+        clarity_logit_weight: weight of the squared error between the student's clear logit and
+            the teacher's C_L on the log-odds scale (:func:`.losses.clarity_logit_mse`), so the
+            student's S_L = round(10 C_L) rounds like the teacher's; 0 leaves the term out.
         temperature: T of the softened distributions; the KL term is multiplied by T^2 so its
             gradients keep their scale when T changes (Hinton et al. 2015).
         cache_dir: where the teacher's distributions are cached (default ``OUTPUT_DIR/teacher_cache``);
@@ -42,6 +46,7 @@ class DistillSection:
     teacher: str | None = None
     kd_ratio: float = 0.9
     temperature: float = 2.0
+    clarity_logit_weight: float = 0.0
     cache_dir: str | None = None
     factors_set: str | list[str] | None = None
     teacher_batch_size: int | None = None
@@ -54,6 +59,8 @@ class DistillSection:
             raise ValueError(f"distill.kd_ratio must be in [0, 1], got {self.kd_ratio}")
         if not self.temperature > 0.0:
             raise ValueError(f"distill.temperature must be > 0, got {self.temperature}")
+        if not self.clarity_logit_weight >= 0.0:
+            raise ValueError(f"distill.clarity_logit_weight must be >= 0, got {self.clarity_logit_weight}")
         if self.teacher_batch_size is not None and self.teacher_batch_size < 1:
             raise ValueError(f"distill.teacher_batch_size must be >= 1 or null, got {self.teacher_batch_size}")
         if self.factors_set is not None:

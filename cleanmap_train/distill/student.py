@@ -33,7 +33,7 @@ from ..atomic import atomic_path, write_json
 from ..config import from_dict, read_json
 from ..factors import NUM_ANSWERS, PROMPT_ORDER, VISIBILITY_KEY, resolve_factor_set
 from ..model.configs import VisionConfig, architecture_names, read_architecture
-from ..model.vision import ImageTransform, create_tower
+from ..model.vision import ImageTransform, create_tower, weights_provenance
 
 STUDENT_MODEL_TYPE = "cleanmap_student"
 CONFIG_NAME = "config.json"
@@ -164,7 +164,8 @@ class CleanMapStudent(nn.Module):
 
     @classmethod
     def from_config(cls, config: StudentConfig, init: str = "random") -> CleanMapStudent:
-        """``init="random"``: random tower; ``"pretrained"``: strict load of ``vision.pretrained_path``."""
+        """``init="random"``: random tower; ``"pretrained"``: strict load of ``vision.pretrained_path`` or of
+        the file the installed ``vision.pretrained_package`` ships (converted from ``vision.weights_format``)."""
         if init not in ("random", "pretrained"):
             raise ValueError(f"init must be 'random' or 'pretrained', got {init!r}")
         return cls(config, create_tower(config.vision, pretrained=init == "pretrained"), init)
@@ -206,6 +207,8 @@ class CleanMapStudent(nn.Module):
             save_file(state, str(tmp), metadata={"format": "pt"})
         data = self.config.to_dict()
         data["weights"] = {"model": WEIGHTS_NAME, "init": self.init}
+        if self.init == "pretrained" and self.config.vision.pretrained_package:
+            data["weights"]["tower_start"] = weights_provenance(self.config.vision)  # package, version, licence
         if provenance:
             data["distillation"] = provenance
         write_json(d / CONFIG_NAME, data)

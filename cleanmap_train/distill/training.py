@@ -21,14 +21,13 @@ import dataclasses
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import numpy as np
 import torch
 from torch import nn
 
 from .. import confidence as conf
 from ..atomic import write_json
 from ..config import ConfigError
-from ..evaluation.metrics import srcc_or_none
+from ..evaluation.agreement import student_agreement
 from ..scoring.settings import ScoringConfig
 from ..train.kinds import TrainParts
 from ..train.recipe import expand_tasks
@@ -47,17 +46,18 @@ class DistillationModel(nn.Module):
 
     Args:
         student: the :class:`CleanMapStudent` being trained.
-        kd_ratio, temperature: the loss settings (:func:`.losses.distillation_loss`).
+        kd_ratio, temperature, clarity_logit_weight: the loss settings (:func:`.losses.distillation_loss`).
         scoring_config: the teacher's scoring config, shipped with the student.
         provenance: teacher directory / fingerprint and loss settings, stored in ``config.json``.
     """
 
     def __init__(self, student: CleanMapStudent, kd_ratio: float, temperature: float,
-                 scoring_config: ScoringConfig, provenance: dict):
+                 scoring_config: ScoringConfig, provenance: dict, clarity_logit_weight: float = 0.0):
         super().__init__()
         self.student = student
         self.kd_ratio = kd_ratio
         self.temperature = temperature
+        self.clarity_logit_weight = clarity_logit_weight
         self.scoring_config = scoring_config
         self.provenance = provenance
 
@@ -66,7 +66,8 @@ class DistillationModel(nn.Module):
         out = self.student(pixel_values)
         logits, clear = out.score_logits.float(), out.clear_logit.float()  # the loss in float32 under autocast
         loss = distillation_loss(logits, clear, teacher_probs.float(), teacher_c_l.float(), kd_ratio=self.kd_ratio,
-                                 temperature=self.temperature, labels=labels, clarity_labels=clarity_labels)
+                                 temperature=self.temperature, labels=labels, clarity_labels=clarity_labels,
+                                 clarity_logit_weight=self.clarity_logit_weight)
         return StudentOutput(logits, clear, loss.loss)
 
     def save_pretrained(self, directory: str | Path) -> Path:
@@ -141,8 +142,9 @@ def build_distill_parts(recipe, accelerator) -> DistillParts:
     train_set = DistillDataset(train_ds, train_targets, keys, student.image_transform, tasks, f"{src} (train)")
     eval_set = DistillDataset(eval_ds, eval_targets, keys, student.image_transform, tasks, f"{src} (held-out)")
     provenance = {"teacher": str(teacher), "teacher_fingerprint": cache.fingerprint, "kd_ratio": d.kd_ratio,
-                  "temperature": d.temperature, "data": src}
-    model = DistillationModel(student, d.kd_ratio, d.temperature, scoring, provenance)
+                  "temperature": d.temperature, "clarity_logit_weight": d.clarity_logit_weight, "data": src,
+                  "init": recipe.model.init}
+    model = DistillationModel(student, d.kd_ratio, d.temperature, scoring, provenance, d.clarity_logit_weight)
 
     def evaluate(model, dataset, batch_size, accelerator) -> dict:
         return evaluate_distillation(model, dataset, batch_size, accelerator, scoring)
@@ -159,7 +161,10 @@ def evaluate_distillation(model, dataset: DistillDataset, batch_size: int, accel
       the factor heads; ``eval_kl_c_l``: the same for C_L as a two-way distribution;
     * ``eval_mae``: mean |E_student[S_f] - label| over labelled (image, factor) pairs (stored scale);
     * ``eval_dpcs_srcc``: Spearman correlation of the student's DPCS with the teacher's (both
-      through :func:`cleanmap_train.scoring.rows.score_rows`), when both vary.
+      through :func:`cleanmap_train.scoring.rows.score_rows`), when both vary;
+    * ``eval_srcc_<factor>`` (Spearman of E[S_f]), ``eval_min_factor_srcc`` and ``eval_s_l_equal``
+      (share of images whose S_L equals the teacher's): :func:`cleanmap_train.evaluation.agreement.student_agreement`
+      over the same rows.
     """
     was_training = model.training
     model.eval()
@@ -186,7 +191,7 @@ def evaluate_distillation(model, dataset: DistillDataset, batch_size: int, accel
                                         keys, scoring)
         teacher_rows = rows_from_stored(batch["teacher_probs"].double().cpu().numpy(),
                                         batch["teacher_c_l"].double().cpu().numpy(), keys, scoring)
-        pairs.extend((s["dpcs"], t["dpcs"]) for s, t in zip(student_rows, teacher_rows, strict=True))
+        pairs.extend(zip(student_rows, teacher_rows, strict=True))
     sums = accelerator.reduce(sums, reduction="sum")
     pairs = [p for chunk in accelerator.gather_object([pairs]) for p in chunk] if accelerator.num_processes > 1 else pairs
     model.train(was_training)
@@ -196,7 +201,9 @@ def evaluate_distillation(model, dataset: DistillDataset, batch_size: int, accel
     if sums[5] > 0:
         metrics["eval_mae"] = float(sums[4] / sums[5])
     if pairs:
-        srcc = srcc_or_none(*np.array(pairs).T)
-        if srcc is not None:
-            metrics["eval_dpcs_srcc"] = srcc
+        agree = student_agreement([t for _, t in pairs], [s for s, _ in pairs], dataset.targets.factor_keys)
+        named = {"eval_dpcs_srcc": agree["dpcs_srcc"], "eval_min_factor_srcc": agree["min_factor_srcc"],
+                 "eval_s_l_equal": agree["s_l_equal"],
+                 **{f"eval_srcc_{k}": v for k, v in agree["expected_score_srcc"].items()}}
+        metrics.update({k: v for k, v in named.items() if v is not None})
     return metrics

@@ -15,8 +15,9 @@ TEACHER_OVERRIDES = {
     "llm.config.num_hidden_layers": 1, "llm.config.num_attention_heads": 2, "llm.config.num_key_value_heads": 2,
     "lora.r": 8, "vision.timm_kwargs": {"channels": [16, 32, 64, 128], "stem_width": 8},
 }
-#: The short run: a quarter-width student (CPU time), constant LR, no warmup, a checkpoint at step 3, held-out evaluation every step.
-RUN_OVERRIDES = ["model.overrides.vision.image_size=64", "model.overrides.vision.timm_kwargs.channels=[8,16,32,64]",
+#: The short run: the random resnet10t ablation at quarter width (CPU time; the recipe's pretrained
+#: efficientnet_lite0 start is tested on its own), constant LR, no warmup, a checkpoint at step 3, held-out evaluation every step.
+RUN_OVERRIDES = ["model.architecture=student_resnet10t_half", "model.init=random", "model.overrides.vision.image_size=64", "model.overrides.vision.timm_kwargs.channels=[8,16,32,64]",
                  "model.overrides.vision.timm_kwargs.stem_width=8", "run.batch_size=10", "run.save_steps=3",
             "run.eval_steps=1", "run.logging_steps=1", "run.progress_bar=false", "run.cpu_threads=1", "optim.lr=1.0e-2",
             "optim.schedule=constant", "optim.warmup_ratio=0.0", "data.eval_fraction=0.25"]

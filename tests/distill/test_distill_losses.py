@@ -65,3 +65,37 @@ def test_no_labels_means_pure_kd_and_bad_labels_are_refused():
                           labels=torch.tensor([[11], [0]]))
     with pytest.raises(ValueError, match="kd_ratio"):
         distillation_loss(logits, torch.zeros(2), teacher, torch.full((2,), 0.5), kd_ratio=1.5, temperature=1.0)
+
+
+def test_clarity_logit_term_on_a_hand_made_case():
+    from cleanmap_train.distill.losses import CLARITY_LOGIT_EPS, clarity_logit_mse
+
+    c_l = torch.tensor([0.5, 1 / (1 + math.exp(-1.0)), 1.0, 0.0], dtype=torch.float64)
+    z = torch.tensor([2.0, 0.0, 0.0, -10.0], dtype=torch.float64, requires_grad=True)
+    edge = math.log((1 - CLARITY_LOGIT_EPS) / CLARITY_LOGIT_EPS)  # 9.2102: C_L = 1 and 0 are clamped
+    mse = clarity_logit_mse(c_l, z)
+    assert mse.detach().tolist() == pytest.approx([4.0, 1.0, edge ** 2, (10.0 - edge) ** 2], rel=1e-12)
+    mse.sum().backward()  # d/dz (z - t)^2 = 2 (z - t): positive above the teacher's log-odds, negative below
+    assert z.grad.tolist() == pytest.approx([4.0, -2.0, -2 * edge, -2 * (10.0 - edge)], rel=1e-12)
+    # in the batch loss: + clarity_logit_weight * mean, nothing else changes
+    logits = torch.zeros(4, 2, 11, dtype=torch.float64)
+    probs = torch.full((4, 2, 11), 1 / 11, dtype=torch.float64)
+    base = distillation_loss(logits, z.detach(), probs, c_l, kd_ratio=0.9, temperature=2.0)
+    with_term = distillation_loss(logits, z.detach(), probs, c_l, kd_ratio=0.9, temperature=2.0,
+                                  clarity_logit_weight=0.5)
+    assert float(with_term.loss - base.loss) == pytest.approx(0.5 * float(mse.detach().mean()), rel=1e-12)
+    assert float(with_term.clarity) == pytest.approx(float(mse.detach().mean())) and float(with_term.kd) == float(base.kd)
+    with pytest.raises(ValueError, match="clarity_logit_weight must be >= 0"):
+        distillation_loss(logits, z.detach(), probs, c_l, kd_ratio=0.9, temperature=2.0, clarity_logit_weight=-1)
+
+
+def test_clarity_logit_term_moves_the_student_to_the_teachers_log_odds():
+    c_l = torch.tensor([0.2, 0.9])
+    z = torch.zeros(2, requires_grad=True)
+    opt = torch.optim.SGD([z], lr=0.25)
+    for _ in range(40):
+        opt.zero_grad()
+        distillation_loss(torch.zeros(2, 1, 11), z, torch.full((2, 1, 11), 1 / 11), c_l, kd_ratio=0.0,
+                          temperature=1.0, clarity_logit_weight=1.0).loss.backward()
+        opt.step()
+    assert torch.sigmoid(z).tolist() == pytest.approx([0.2, 0.9], abs=1e-4)

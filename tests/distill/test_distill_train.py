@@ -20,7 +20,10 @@ from cleanmap_train.train import load_recipe
 def test_recipe_loads_strictly():
     r = load_recipe(RECIPE)
     assert r.kind == "distill" and r.distill.kd_ratio == 0.9 and r.distill.temperature == 2.0
-    assert r.model.architecture == "student_resnet10t_half" and r.model.init == "random"
+    assert r.model.architecture == "student_efficientnet_lite0" and r.model.init == "pretrained"
+    assert r.distill.clarity_logit_weight > 0
+    with pytest.raises(ConfigError, match="clarity_logit_weight must be >= 0"):
+        load_recipe(RECIPE, ["distill.clarity_logit_weight=-1"])
     with pytest.raises(ConfigError, match="distill.kd_ratoi: unknown key"):
         load_recipe(RECIPE, ["distill.kd_ratoi=0.5"])
     with pytest.raises(ConfigError, match="kd_ratio must be in"):
