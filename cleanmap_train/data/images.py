@@ -20,7 +20,9 @@ What a camera or a careless export hands over is decoded safely:
   13000 x 13000 16-bit PNG: 0.38 GB, its decoded 0.34 GB and strips, instead of 2.3 GB);
 * **the decoded size is bounded** by PIL's own cap (``Image.MAX_IMAGE_PIXELS``: an image of more
   than twice its 89 million pixels is refused before it is decoded), so no image decodes to more
-  than about 0.7 GB;
+  than about 0.7 GB; a WebP, which decodes to about 15 bytes a pixel (libwebp's canvas, the frame's
+  bytes, the image), is refused above :data:`WEBP_MAX_PIXELS` (a 38-byte 12000 x 12000 WebP
+  peaked at 2.2 GB);
 * **animations** (a GIF, PNG or WebP of more than one frame) are refused, naming the file: which
   frame a clip's score belongs to is not for the decoder to guess.
 
@@ -48,6 +50,8 @@ DECODE_MAX_SIDE = 4096
 #: Formats whose files may hold an animation; one with more than one frame is refused (a clip is
 #: not one photo). A multi-picture JPEG (MPO) or a multi-page TIFF is read at its first picture.
 ANIMATED_FORMATS = ("GIF", "PNG", "WEBP")
+#: The most pixels a WebP is decoded with (about 0.7 GB at its 15 bytes a pixel; 8000 x 6000).
+WEBP_MAX_PIXELS = 48_000_000
 
 
 #: What a refusal of a dataset image's absolute path suggests.
@@ -141,6 +145,10 @@ def _decode(im: Image.Image, where: str, mode: str, max_side: int | None) -> Ima
     if im.format in ANIMATED_FORMATS and getattr(im, "is_animated", False):
         raise ImageDecodeError(f"{where}: cannot read image: an animated {im.format} (more than one frame); "
                                "give each frame as an image of its own")
+    if im.format == "WEBP" and im.width * im.height > WEBP_MAX_PIXELS:
+        raise ImageDecodeError(f"{where}: cannot read image: a {im.width} x {im.height} WebP has more than "
+                               f"{WEBP_MAX_PIXELS // 10**6} million pixels (it would decode to about "
+                               f"{15 * im.width * im.height / 2**30:.1f} GB)")
     limit = max_side or DECODE_MAX_SIDE
     if im.format == "JPEG" and max(im.size) > limit:
         im.draft(mode if mode in ("RGB", "L") else None, (limit, limit))  # a DCT scale >= the size asked

@@ -237,3 +237,21 @@ def test_an_animated_gif_is_refused_naming_it_on_every_path_and_a_still_one_is_r
         rows.load(rows[0])
     assert str(err.value) == f"dataset row 0 (id 'a'): {refusal}"
     assert rows.load(rows[1]).size == (8, 8)
+
+
+#: A lossless WebP of 38 bytes that decodes to 12000 x 12000 pixels (it peaked at 2.2 GB).
+WEBP_BOMB = bytes.fromhex("524946461e000000574542505650384c110000002fdfeeb70b0750b21634a1ff8188e87f0000")
+
+
+def test_a_webp_bomb_is_refused_before_it_is_decoded(tmp_path):
+    path = tmp_path / "bomb.webp"
+    path.write_bytes(WEBP_BOMB)
+    with Image.open(path) as im:
+        assert im.size == (12000, 12000)
+    with pytest.raises(ImageDecodeError) as err:
+        load_image(path)
+    assert str(err.value) == (f"{path}: cannot read image: a 12000 x 12000 WebP has more than 48 million pixels "
+                              "(it would decode to about 2.0 GB)")
+    b = io.BytesIO()
+    Image.new("RGB", (40, 30), (9, 90, 200)).save(b, "WEBP", lossless=True)
+    assert load_image(b.getvalue()).getpixel((0, 0)) == (9, 90, 200)  # a WebP photo still reads
