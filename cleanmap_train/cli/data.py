@@ -97,6 +97,9 @@ def register(sub) -> None:
     c.add_argument("--severities", type=int, nargs="+", default=None, metavar="S",
                    help="severities of the columns (default 0 2 4 6 8 10)")
     c.add_argument("--per-condition", type=_positive, default=8, help="with --dataset: images per condition")
+    c.add_argument("--allow-absolute-paths", action="store_true",
+                   help="with --dataset: accept rows that name their image by absolute path (default: an image "
+                        "given only by its path must lie inside the dataset's folder)")
     c.set_defaults(func=run_contact_sheet)
     from .data_lanes import register_lane_imports
 
@@ -212,6 +215,7 @@ def run_validate(args) -> int:
 
 def run_contact_sheet(args) -> int:
     from ..data.contact_sheet import DEFAULT_SEVERITIES, dataset_sheet, generator_sheet, save_png
+    from ..data.images import ImageDecodeError
     from . import UsageError
 
     if args.dataset is not None:
@@ -221,7 +225,11 @@ def run_contact_sheet(args) -> int:
             ds = datasets.load_from_disk(str(args.dataset))
         except Exception as e:  # noqa: BLE001
             raise UsageError(f"--dataset {args.dataset}: not a saved dataset ({type(e).__name__}: {e})") from None
-        sheet = dataset_sheet(ds, per_condition=args.per_condition, thumb=args.image_size)
+        try:
+            sheet = dataset_sheet(ds, per_condition=args.per_condition, thumb=args.image_size,
+                                  allow_absolute_paths=args.allow_absolute_paths)
+        except ImageDecodeError as e:  # names the row
+            raise UsageError(f"--dataset {args.dataset}: {e}") from None
         what = f"dataset {args.dataset}"
     else:
         sev = tuple(args.severities) if args.severities else DEFAULT_SEVERITIES

@@ -18,7 +18,7 @@ from PIL import Image
 from ..factors import VISIBILITY_KEY
 from .conditions import CONDITION_RECIPES, Plan, Step
 from .degrade import OPERATORS
-from .images import load_image
+from .images import dataset_folder, load_image
 from .synth import render_plan
 
 #: (row label, condition, operator, options): one sheet row per operator in its typical condition.
@@ -91,9 +91,12 @@ def generator_sheet(*, severities: Sequence[int] = DEFAULT_SEVERITIES, per_cell:
     return _grid(out_rows, header, image_size, per_cell)
 
 
-def dataset_sheet(ds: datasets.Dataset, *, per_condition: int = 8, thumb: int = 128) -> np.ndarray:
+def dataset_sheet(ds: datasets.Dataset, *, per_condition: int = 8, thumb: int = 128,
+                  allow_absolute_paths: bool = False) -> np.ndarray:
     """(H, W, 3) uint8 RGB grid of a dataset: one row per condition, up to ``per_condition``
-    images sorted by visibility (null visibility last), captioned with id and visibility."""
+    images sorted by visibility (null visibility last), captioned with id and visibility. An image
+    given only by its path must lie inside the dataset's folder (an absolute path only with
+    ``allow_absolute_paths``); else :class:`~.images.ImageDecodeError` naming the row."""
     if len(ds) == 0:
         raise ValueError("the dataset has no rows")
     meta = ds.select_columns([c for c in ("id", "condition", VISIBILITY_KEY) if c in ds.column_names])
@@ -108,7 +111,8 @@ def dataset_sheet(ds: datasets.Dataset, *, per_condition: int = 8, thumb: int = 
         picks = [idx[round(k * (len(idx) - 1) / max(per_condition - 1, 1))] for k in range(min(per_condition, len(idx)))]
         cells = []
         for i in dict.fromkeys(picks):
-            im = load_image(raw[i]["image"], f"row {i} (id {meta['id'][i]!r})")
+            im = load_image(raw[i]["image"], f"row {i} (id {meta['id'][i]!r})", root=dataset_folder(ds),
+                            allow_absolute=allow_absolute_paths)
             img = np.array(im.resize((thumb, thumb), Image.BILINEAR))
             v = "-" if vis[i] is None else str(vis[i])
             cells.append(_cell(img, f"vis {v}  {str(meta['id'][i])[-12:]}"))

@@ -111,3 +111,18 @@ def test_validate_reports_bare_paths_out_of_the_folder(layout, tmp_path, capsys,
     assert "root:" not in "\n".join(err)
     ok = bare_dataset(tmp_path / "ok", [str(tmp_path / "outside.png")])
     assert main(["data", "validate", str(ok), "--allow-absolute-paths"] + ([] if decode else ["--no-images"])) == 0
+
+
+def test_contact_sheet_refuses_a_bare_path_out_of_the_folder_in_one_line(layout, tmp_path, capsys):
+    ds_dir = bare_dataset(tmp_path / "ds", ["/etc/passwd"])
+    capsys.readouterr()
+    assert main(["data", "contact-sheet", "--dataset", str(ds_dir), "--out", str(tmp_path / "s.png")]) == 2
+    assert capsys.readouterr().err.strip() == (
+        f"cleanmap data: error: --dataset {ds_dir}: row 0 (id 'r0'): image '/etc/passwd' is an absolute path; "
+        f"give it relative to {ds_dir} (or pass --allow-absolute-paths)")
+    assert not (tmp_path / "s.png").exists()
+    ok = bare_dataset(tmp_path / "ok", [str(tmp_path / "outside.png")])
+    assert main(["data", "contact-sheet", "--dataset", str(ok), "--out", str(tmp_path / "s.png"),
+                 "--allow-absolute-paths"]) == 0
+    assert (tmp_path / "s.png").is_file()
+
