@@ -104,3 +104,23 @@ def test_save_figure_writes_the_suffixs_format_whole_or_not_at_all(tmp_path):
     with pytest.raises(ValueError, match="needs a suffix naming its format"):
         atomic.save_figure(fig, tmp_path / "plot")
     assert sorted(x.name for x in tmp_path.iterdir()) == ["plot.png", "plot.svg"]
+
+
+def test_atomic_dir_replaces_a_folder_whole_or_not_at_all(tmp_path):
+    from cleanmap_train.atomic import atomic_dir
+
+    umask = os.umask(0)
+    os.umask(umask)
+    out = tmp_path / "ds"
+    with atomic_dir(out) as d:
+        (d / "a.arrow").write_text("one")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["ds"] and (out / "a.arrow").read_text() == "one"
+    with pytest.raises(KeyboardInterrupt), atomic_dir(out) as d:  # killed half-way: the old folder stays
+        (d / "a.arrow").write_text("tw")
+        raise KeyboardInterrupt
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["ds"] and (out / "a.arrow").read_text() == "one"
+    (tmp_path / ".ds.k1ll3d.tmp").mkdir()  # what a process killed outright left
+    with atomic_dir(out) as d:
+        (d / "b.arrow").write_text("two")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["ds"] and sorted(p.name for p in out.iterdir()) == ["b.arrow"]
+    assert out.stat().st_mode & 0o777 == 0o777 & ~umask  # as mkdir makes it, not mkdtemp's private 0o700

@@ -11,6 +11,7 @@ import sys
 import time
 from pathlib import Path
 
+from ..atomic import atomic_dir
 from ..data.conditions import CONDITIONS, DEFAULT_MIX, MIXES
 from .data_output import command_line, prepare_out, save_dataset
 
@@ -171,18 +172,22 @@ def run_import(args) -> int:
         raise UsageError(f"{last}{hint}" if len(e.problems) == 1 else
                          f"{last}; {len(e.problems)} bad rows{hint}") from None
     prepare_out(args.out, args.overwrite)
-    args.out.mkdir(parents=True, exist_ok=True)
-    if result.rejected:
-        write_rejected(result.rejected, args.out / "rejected.jsonl")
+
+    def reasons(folder: Path) -> None:  # into the folder that becomes --out (data_output.save_dataset)
+        if result.rejected:
+            write_rejected(result.rejected, folder / "rejected.jsonl")
+
     print(f"read {result.n_read} rows from {args.annotations}: imported {len(result.rows)}, "
           f"rejected {len(result.rejected)}" + (f" (reasons in {args.out / 'rejected.jsonl'})" if result.rejected else ""))
     if not result.rows:
+        with atomic_dir(args.out) as folder:  # the reasons alone
+            reasons(folder)
         raise UsageError(f"{args.annotations}: no valid rows to import (see {args.out / 'rejected.jsonl'})")
     ds = rows_to_dataset(result.rows)
     cmd = command_line(["import", "--annotations", args.annotations, "--images-root", args.images_root,
                         "--out", args.out] + (["--skip-invalid"] if args.skip_invalid else [])
                        + (["--allow-absolute-paths"] if args.allow_absolute_paths else []))
-    save_dataset(ds, args.out, kind="fleet", command=cmd,
+    save_dataset(ds, args.out, kind="fleet", command=cmd, also=reasons,
                  parameters={"annotations": args.annotations, "rows_read": result.n_read,
                              "rows_imported": len(result.rows), "rows_rejected": len(result.rejected)})
     return 0
