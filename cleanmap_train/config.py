@@ -66,7 +66,14 @@ def parse_yaml(text: str, where: str) -> Any:
         raise ConfigError(f"{where}: line {e.line}: YAML anchors and aliases (&name, *name) are not read; "
                           "write the value out") from None
     except yaml.YAMLError as e:
-        message = str(e)
+        # one line: the problem and where it is (PyYAML's own text spans lines, with a caret drawing)
+        mark, problem = getattr(e, "problem_mark", None), getattr(e, "problem", None)
+        if problem:
+            message = (f"line {mark.line + 1}, column {mark.column + 1}: " if mark is not None else "") + problem
+            if getattr(e, "context", None):
+                message += f" ({e.context})"
+        else:
+            message = " ".join(str(e).split())
         if len(message) > QUOTE_LIMIT:
             message = f"{message[:QUOTE_LIMIT]}... ({len(message)} characters)"
         raise ConfigError(f"{where}: not valid YAML: {message}") from None

@@ -144,3 +144,48 @@ def test_data_synth_refuses_a_yaml_alias_bomb_in_one_line(tmp_path, capsys):
     assert err == (f"cleanmap data: error: {bomb}: line 1: YAML anchors and aliases (&name, *name) are not read; "
                    "write the value out")
     assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("error,cause", [
+    # what safetensors, torch.save and pyarrow raise when the disk fills (or a file-size limit hits)
+    (RuntimeError("Error while serializing: I/O error: No space left on device (os error 28)"),
+     "No space left on device"),
+    (RuntimeError("[enforce fail at inline_container.cc:672] . unexpected pos 1974272 vs 1974164"),
+     "torch could not write the whole file: a full disk or a file-size limit"),
+    (OSError(27, "File too large"), "File too large"),
+])
+def test_a_write_the_disk_refused_in_training_is_one_line_exit_1(tmp_path, data_dir, monkeypatch, capsys, error,
+                                                                 cause):
+    def full(recipe, resume=None):
+        (tmp_path / "run" / "checkpoint-2").mkdir(parents=True)
+        (tmp_path / "run" / "checkpoint-2" / "trainer_state.json").write_text("{}")
+        raise error
+
+    monkeypatch.setattr(train_package, "train", full)
+    assert _train(tmp_path, data_dir) == 1
+    assert capsys.readouterr().err == (f"cleanmap train: error: {tmp_path / 'run'}: cannot write ({cause}); kept "
+                                       f"{tmp_path / 'run' / 'checkpoint-2'}; make room and rerun the same command "
+                                       "with --resume to continue from it\n")
+
+
+def test_other_errors_that_mention_writing_still_propagate(tmp_path, data_dir, monkeypatch):
+    def internal(recipe, resume=None):
+        raise RuntimeError("[enforce fail at inline_container.cc:319] . file not found: archive/data.pkl")
+
+    monkeypatch.setattr(train_package, "train", internal)
+    with pytest.raises(RuntimeError, match="file not found"):
+        _train(tmp_path, data_dir)
+
+
+@pytest.mark.parametrize("override,problem", [
+    ("optim.lr=[1,", "line 1, column 4: expected the node content, but found '<stream end>' (while parsing a "
+                     "flow node)"),
+    ("run.seed={a: 1", "line 1, column 6: expected ',' or '}', but got '<stream end>' (while parsing a flow "
+                       "mapping)"),
+])
+def test_a_malformed_override_value_is_one_line_exit_2(tmp_path, data_dir, capsys, override, problem):
+    assert main(["train", "--config", str(TINY), "--data", str(data_dir), override]) == 2
+    assert capsys.readouterr().err == f"cleanmap train: error: override {override!r}: not valid YAML: {problem}\n"
+    assert main(["fusion", "run", "--prior", str(tmp_path / "p.geojson"), "--local-maps", str(tmp_path / "l.geojson"),
+                 "--out", str(tmp_path / "u.geojson"), "--set", override]) == 2
+    assert capsys.readouterr().err == f"cleanmap fusion: error: override {override!r}: not valid YAML: {problem}\n"

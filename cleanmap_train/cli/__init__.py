@@ -6,8 +6,10 @@ an exit status). Usage errors exit with status 2 and a one-line message naming t
 a :class:`UsageError` (bad input the command found) or a
 :class:`cleanmap_train.config.ConfigError` (a recipe, config file or model directory config that
 is wrong, the message naming the file and the key). A write that fails (a full disk, a read-only
-folder: :class:`cleanmap_train.atomic.OutputWriteError`) is one line naming the file and what was
-kept, exit 1. Every other exception is no usage error and
+folder: :class:`cleanmap_train.atomic.OutputWriteError`, or the same refusal raised by a library
+in its own type, :func:`cleanmap_train.atomic.write_failure_cause`) is one line naming the file
+and what was kept, exit 1; a command says what its run kept through its parser's default
+``kept_on_write_failure`` (``args -> str``). Every other exception is no usage error and
 propagates with its traceback, however deep in training or model loading it was raised.
 
 Only the module of the command being run is imported and registered; the other commands appear
@@ -22,7 +24,7 @@ import importlib
 import logging
 import sys
 
-from ..atomic import OutputWriteError
+from ..atomic import OutputWriteError, write_failure_cause
 from ..config import ConfigError
 
 #: Command -> (module of :mod:`cleanmap_train.cli` that registers it, its line in ``cleanmap
@@ -97,9 +99,27 @@ def main(argv: list[str] | None = None) -> int:
     except (UsageError, ConfigError) as e:
         print(f"cleanmap {args.command}: error: {e}", file=sys.stderr)
         return 2
-    except OutputWriteError as e:
-        print(f"cleanmap {args.command}: error: {e}", file=sys.stderr)
+    except Exception as e:
+        line = write_failure_line(e, args)
+        if line is None:
+            raise
+        print(f"cleanmap {args.command}: error: {line}", file=sys.stderr)
         return 1
+
+
+def write_failure_line(error: Exception, args) -> str | None:
+    """The one line of a write the storage refused (None for any other error): the file (the
+    error's own, else the command's ``--out`` / output directory), the cause and what was kept."""
+    kept = getattr(args, "kept_on_write_failure", None)
+    if isinstance(error, OutputWriteError):
+        line = str(error)
+    else:
+        cause = write_failure_cause(error)
+        where = getattr(error, "filename", None) or getattr(args, "out", None) or getattr(args, "output_dir", None)
+        if cause is None or where is None:
+            return None
+        line = f"{where}: cannot write ({cause})"
+    return line + (f"; {kept(args)}" if kept is not None else "")
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -42,7 +42,14 @@ def register(sub) -> None:
                         "(parity reported)")
     p.add_argument("--force", "--overwrite", dest="force", action="store_true", help="replace an existing --out")
     p.add_argument("--json", action="store_true", help="print the export report as JSON")
-    p.set_defaults(func=run)
+    p.set_defaults(func=run, kept_on_write_failure=_kept)
+
+
+def _kept(args) -> str:
+    """What a failed write left (the export is written beside ``--out`` and renamed onto it when
+    complete, so the temporary folder is gone and ``--out`` is as it was)."""
+    state = "the earlier export is unchanged" if args.out.exists() else "nothing was written"
+    return f"{state} (an export is moved to {args.out} only when complete)"
 
 
 def run(args) -> int:

@@ -27,7 +27,17 @@ def register(sub) -> None:
     p.add_argument("--overwrite", action="store_true",
                    help="delete what the output directory holds (an earlier run) and train from the start")
     p.add_argument("overrides", nargs="*", metavar="key=value", help="dotted recipe overrides, e.g. optim.lr=3.0e-4 (YAML needs the .0 for a float)")
-    p.set_defaults(func=run_train)
+    p.set_defaults(func=run_train, kept_on_write_failure=_kept)
+
+
+def _kept(args) -> str:
+    """What a run that could not write kept: its newest complete checkpoint, to resume from."""
+    from ..train.checkpoint import list_checkpoints
+
+    ckpts = list_checkpoints(Path(args.output_dir)) if args.output_dir is not None else []
+    if not ckpts:
+        return "no checkpoint was complete; make room and run it again with --overwrite"
+    return f"kept {ckpts[-1]}; make room and rerun the same command with --resume to continue from it"
 
 
 def run_train(args) -> int:
@@ -55,6 +65,7 @@ def run_train(args) -> int:
     if not Path(recipe.data.path).exists():
         raise UsageError(f"data {recipe.data.path}: no such dataset directory")
     out = Path(recipe.run.output_dir)
+    args.output_dir = out  # where a failed write is reported (cli.write_failure_line)
     try:  # before the lock and any work: a --resume without a usable checkpoint is the user's error
         resolve_resume(args.resume, out)
     except (FileNotFoundError, CheckpointError) as e:

@@ -124,6 +124,17 @@ def _check_lonlat(path: Path, arrays: list[np.ndarray]) -> None:
                        f"a file in local metres must carry a {FRAME_MEMBER!r} member")
 
 
+def _projected(path: Path, frame: GeoFrame, project):
+    """``project()``, a projection into ``frame``; the projector's refusal of a point outside its
+    zone (longitude and latitude swapped, a file of another place) is a :class:`MapError`."""
+    try:
+        return project()
+    except RuntimeError as e:
+        raise MapError(f"{path}: a point lies too far from the map's frame ({frame.describe()}) to project: {e}; "
+                       "are longitude and latitude swapped (RFC 7946 is [lon, lat]), or is the file of another "
+                       "place?") from None
+
+
 def _to_frame(path: Path, ff: FileFrame, arrays: list[np.ndarray], frame: GeoFrame | None
               ) -> tuple[list[np.ndarray], GeoFrame | None]:
     """The coordinate arrays in metres of ``frame`` (or of a frame derived from the file)."""
@@ -134,7 +145,7 @@ def _to_frame(path: Path, ff: FileFrame, arrays: list[np.ndarray], frame: GeoFra
         allp = np.concatenate(arrays)
         if frame is None:
             frame = GeoFrame(float(allp[:, 1].mean()), float(allp[:, 0].mean()))
-        xy = frame.to_local(allp[:, 1], allp[:, 0])[:, :2]
+        xy = _projected(path, frame, lambda: frame.to_local(allp[:, 1], allp[:, 0])[:, :2])
     elif ff.frame is None:
         if frame is not None:
             raise MapError(f"{path}: the file is in local metres with no place on Earth ({FRAME_MEMBER} origin null); "
@@ -143,7 +154,7 @@ def _to_frame(path: Path, ff: FileFrame, arrays: list[np.ndarray], frame: GeoFra
     else:
         if frame is None:
             return arrays, ff.frame
-        xy = frame.convert_from(ff.frame, np.concatenate(arrays))
+        xy = _projected(path, frame, lambda: frame.convert_from(ff.frame, np.concatenate(arrays)))
     cuts = np.cumsum([len(a) for a in arrays])[:-1]
     return np.split(xy, cuts), frame
 

@@ -264,7 +264,12 @@ def write_lanelet2(path, prior: Lanelet2Map, changes: list[MapChange] = ()) -> L
     with atomic_path(path) as tmp:  # .NAME.*.tmp beside it: a killed run's leftover goes with the next write
         tmp_osm = tmp.with_name(tmp.name + ".osm")  # lanelet2 picks its writer by the suffix
         try:
-            writeRobust(str(tmp_osm), lmap, prior.frame.projector)
+            try:
+                writeRobust(str(tmp_osm), lmap, prior.frame.projector)
+            except RuntimeError as e:  # pugixml says only that it failed (a full disk, a size limit)
+                if "failed to write" not in str(e):
+                    raise
+                raise OSError(f"lanelet2 could not write it: {e}") from None
             restore_dropped(prior.path, tmp_osm, report, skip=prior.dropped_ids)
             tmp_osm.replace(tmp)
         finally:

@@ -83,3 +83,28 @@ def check_model_directory(directory: str | Path) -> None:
             if keys:
                 raise UntrustedModelError(f"{p}: names custom code (key {keys[0]!r}); a model directory's own "
                                           "Python is never run (trust_remote_code=False)")
+            if p.name == "config.json":
+                check_transformers_config(p)
+
+
+def check_transformers_config(path: Path) -> None:
+    """Refuse a ``config.json`` of a ``transformers`` model type that ``transformers`` cannot build
+    (a field of the wrong type, ``"hidden_size": "abc"``): one line naming the file and the field,
+    where ``from_pretrained`` would raise its own validation error deep in loading. A config of
+    another ``model_type`` (this package's own, ``cleanmap_mllm``) is left to its loader."""
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+        return  # the loader that reads it reports the problem
+    model_type = data.get("model_type") if isinstance(data, dict) else None
+    if not isinstance(model_type, str):
+        return
+    from transformers import CONFIG_MAPPING
+
+    if model_type not in CONFIG_MAPPING:
+        return
+    try:
+        CONFIG_MAPPING[model_type].from_dict(data)  # what from_pretrained builds from the file
+    except Exception as e:  # noqa: BLE001 - huggingface_hub's StrictDataclassError, TypeError, ValueError
+        detail = " ".join(str(e).split()) or type(e).__name__
+        raise ModelDirectoryError(f"{path}: not a valid {model_type!r} config ({detail[:300]})") from None

@@ -163,3 +163,22 @@ def test_a_node_defined_twice_is_refused_naming_the_file_and_the_node(tmp_path, 
     way.write_text(_small_osm().replace("</osm>", "<way id='100'><nd ref='1'/><nd ref='2'/></way></osm>"))
     with pytest.raises(MapError, match="way 100 is defined twice"):
         read_lanelet2(way)
+
+
+def test_local_maps_with_lat_and_lon_swapped_are_one_line_exit_2(osm_path, tmp_path, capsys):
+    """The UTM projector refuses a point far outside the prior's zone: a RuntimeError traceback before."""
+    prior = read_lanelet2(osm_path)
+    (area, _), = build_link_areas(osm_path, seed=1, n_link_areas=1, images_per_map=6)
+    local = write_local_maps(tmp_path / "local.geojson", area.local_maps, frame=prior.frame)
+    data = json.loads(local.read_text())
+    for f in data["features"]:  # [lat, lon] written where RFC 7946 wants [lon, lat]
+        f["geometry"]["coordinates"] = [[c[1], c[0], *c[2:]] for c in f["geometry"]["coordinates"]]
+    local.write_text(json.dumps(data))
+    out = tmp_path / "upd.geojson"
+    assert main(["fusion", "run", "--prior", str(osm_path), "--local-maps", str(local), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"cleanmap fusion: error: {local}: a point lies too far from the map's frame (utm metres "
+                          f"about lat {prior.frame.lat0:.6f}, lon {prior.frame.lon0:.6f}) to project: Latitude ")
+    assert err.endswith("out of legal range for UTM zone 32; are longitude and latitude swapped (RFC 7946 is "
+                        "[lon, lat]), or is the file of another place?\n") and err.count("\n") == 1
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["local.geojson"]

@@ -113,3 +113,38 @@ def test_reproduce_refuses_an_out_folder_that_holds_its_map(tmp_path, capsys):
     assert capsys.readouterr().err == (f"cleanmap fusion: error: --out {out} holds the --map input {out / 'm.osm'}; "
                                        "writing it would destroy that input: give another --out\n")
     assert (out / "m.osm").read_text() == OSM
+
+
+def test_fusion_run_on_a_full_disk_exits_1_in_one_line(osm_path, tmp_path):
+    """The real command under a file-size limit (RLIMIT_FSIZE: what a full disk does to a writer): the
+    Lanelet2 map does not fit, nothing is left, and the rerun with room writes everything."""
+    import os
+    import resource
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    prior = read_lanelet2(osm_path)
+    (area, _), = build_link_areas(osm_path, seed=1, n_link_areas=1, images_per_map=6)
+    local = write_local_maps(tmp_path / "local.geojson", area.local_maps, frame=prior.frame)
+    out = tmp_path / "upd.geojson"
+    cmd = [sys.executable, "-m", "cleanmap_train", "fusion", "run", "--prior", str(osm_path), "--local-maps",
+           str(local), "--policy", "baseline", "--out", str(out)]
+
+    def small_disk():
+        resource.setrlimit(resource.RLIMIT_FSIZE, (200_000, 200_000))  # the GeoJSON fits, the OSM does not
+
+    root = Path(__file__).resolve().parents[2]
+    full = subprocess.run(cmd, capture_output=True, text=True, cwd=root, preexec_fn=small_disk, timeout=300,
+                          env=dict(os.environ, OMP_NUM_THREADS="1"))
+    assert full.returncode == 1, full.stderr
+    assert full.stderr.splitlines()[-1] == (
+        f"cleanmap fusion: error: {tmp_path / 'upd.osm'}: cannot write (lanelet2 could not write it: Pugixml failed "
+        "to write the map (unable to create file?)); nothing was written; the run did not finish; make room and run "
+        "it again")
+    assert "Traceback" not in full.stderr
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["local.geojson"]
+    again = subprocess.run(cmd, capture_output=True, text=True, cwd=root, timeout=300)
+    assert again.returncode == 0, again.stderr
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["local.geojson", "upd.geojson", "upd.osm",
+                                                          "upd.report.json"]

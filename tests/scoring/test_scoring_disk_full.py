@@ -100,3 +100,31 @@ def test_cleanmap_score_on_a_full_disk_exits_1_in_one_line_and_resumes(checkpoin
     ids = [json.loads(x)["id"] for x in out.read_text().splitlines()]
     assert ids == [f"p{i}.png" for i in range(7)]  # every id once
     assert not (tmp_path / "s.jsonl.lock").exists()
+
+
+@pytest.mark.slow
+def test_cleanmap_export_on_a_full_disk_exits_1_in_one_line_and_keeps_the_earlier_export(checkpoint, tmp_path):
+    """safetensors reports a full disk in its own error type: one line naming --out, exit 1, and no
+    OUT.export-tmp left; with --force the earlier export is unchanged."""
+    out = tmp_path / "export"
+    cmd = [sys.executable, "-m", "cleanmap_train", "export", "--checkpoint", str(checkpoint), "--out", str(out),
+           "--device", "cpu"]
+    env = dict(os.environ, HF_HUB_OFFLINE="1", OMP_NUM_THREADS="1")
+
+    def small_disk():
+        resource.setrlimit(resource.RLIMIT_FSIZE, (300_000, 300_000))  # smaller than the LLM's weights
+
+    full = subprocess.run(cmd, capture_output=True, text=True, env=env, preexec_fn=small_disk, timeout=300)
+    assert full.returncode == 1, full.stderr
+    assert full.stderr.strip().splitlines()[-1] == (f"cleanmap export: error: {out}: cannot write (File too large); "
+                                                    f"nothing was written (an export is moved to {out} only when "
+                                                    "complete)")
+    assert "Traceback" not in full.stderr and sorted(p.name for p in tmp_path.iterdir()) == []
+    assert subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=300).returncode == 0
+    card = (out / "README.md").read_text()
+    again = subprocess.run([*cmd, "--force"], capture_output=True, text=True, env=env, preexec_fn=small_disk,
+                           timeout=300)
+    assert again.returncode == 1 and again.stderr.strip().splitlines()[-1].endswith(
+        "cannot write (File too large); the earlier export is unchanged (an export is moved to "
+        f"{out} only when complete)"), again.stderr
+    assert (out / "README.md").read_text() == card and sorted(p.name for p in tmp_path.iterdir()) == ["export"]

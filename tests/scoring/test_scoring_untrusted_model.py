@@ -143,3 +143,19 @@ def test_kill_9_of_export_leaves_a_directory_that_score_refuses(checkpoint, tmp_
     assert not out.exists() and (tmp / UNVERIFIED_NAME).is_file()
     rc, stderr = _score(tmp, images, tmp_path / "s.jsonl", capsys)
     assert rc == 2 and "has not passed its parity check" in stderr and not (tmp_path / "s.jsonl").exists()
+
+
+@pytest.mark.parametrize("value,got", [("abc", "str"), (None, "NoneType"), (1.5, "float")])
+def test_a_wrong_type_in_the_llm_config_is_one_line_naming_the_file(model_dir, tmp_path, images, capsys, value, got):
+    """transformers' own validation of ``llm_base/config.json`` ran deep in loading, with a traceback."""
+    path = model_dir / "llm_base" / "config.json"
+    cfg = json.loads(path.read_text())
+    cfg["hidden_size"] = value
+    path.write_text(json.dumps(cfg))
+    with pytest.raises(ModelDirectoryError) as err:
+        load_scorer(model_dir)
+    assert str(err.value) == (f"{path}: not a valid 'llama' config (Validation error for field 'hidden_size': "
+                              f"TypeError: Field 'hidden_size' expected int, got {got} (value: {value!r}))")
+    rc, stderr = _score(model_dir, images, tmp_path / "s.jsonl", capsys)
+    assert rc == 2 and stderr == f"cleanmap score: error: --model {model_dir}: {err.value}"
+    assert not (tmp_path / "s.jsonl").exists()
