@@ -37,6 +37,10 @@ def parse_args(argv=None) -> argparse.Namespace:
                    help="factor set to score (default: the model's scoring_config.json, else all)")
     p.add_argument("--lane-clarity-logit", choices=("raw", "log_odds"), default=None,
                    help="C_L route of the DPCS row (default: the model's scoring_config.json, else raw)")
+    p.add_argument("--probe", type=Path, default=None,
+                   help="a linear_probe.safetensors (written by a training run with data.feature_cache into "
+                        "OUTPUT_DIR/final/): its SRCC per factor beside the model's (default: the model "
+                        "directory's own, if it has one)")
     p.add_argument("--stratified", type=int, default=0, metavar="PER_LEVEL",
                    help="also report on a level-stratified subset: up to PER_LEVEL images per level of each "
                         "scored factor (cleanmap_train.data.splits; default 0: off)")
@@ -50,9 +54,11 @@ def main(argv=None) -> int:
     from cleanmap_train.data.labels import label_confidences
     from cleanmap_train.data.synth import generate_dataset
     from cleanmap_train.evaluation.factor_table import factor_table, factor_table_markdown
+    from cleanmap_train.evaluation.linear_probe import PROBE_NAME
     from cleanmap_train.evaluation.report import write_report_files
     from cleanmap_train.jsonl import read_jsonl
     from cleanmap_train.scoring import Scorer, ScoringConfig, score_dataset
+    from cleanmap_train.scoring.probe import probe_predictions
 
     args.out.mkdir(parents=True, exist_ok=True)
     base = ScoringConfig.for_directory(args.model, batch_size=args.batch_size, factors_set=args.factors_set,
@@ -80,10 +86,12 @@ def main(argv=None) -> int:
     main_route = base.lane_clarity_logit
     label_dpcs = label_confidences(data, factor_set=base.factor_keys, variant=base.variant)["dpcs"]
     ids = [str(i) for i in data.select_columns(["id"])["id"]]
+    probe_file = args.probe or args.model / PROBE_NAME
+    probe = probe_predictions(args.model, probe_file, data) if probe_file.is_file() else None
     table = factor_table(routes[main_route], data, factor_keys=base.factor_keys, c_l_routes=routes,
-                         label_dpcs=dict(zip(ids, label_dpcs.tolist(), strict=True)),
+                         label_dpcs=dict(zip(ids, label_dpcs.tolist(), strict=True)), probe=probe,
                          n_resamples=args.bootstrap_resamples)
-    table.update(data=what, model=str(args.model), scoring_route=main_route, factor_set=list(base.factor_keys))
+    table.update(probe=str(probe_file) if probe else None,data=what, model=str(args.model), scoring_route=main_route, factor_set=list(base.factor_keys))
     md = [f"# Per-factor learning of {args.model}", "", f"Data: {what}.", "",
           f"Scored with the model's own settings (C_L route for DPCS: {main_route}).", "",
           factor_table_markdown(table), ""]
@@ -92,7 +100,7 @@ def main(argv=None) -> int:
 
         part = stratified_split(data, list(base.factor_keys), args.stratified)
         strat = factor_table(routes[main_route], part, factor_keys=base.factor_keys, c_l_routes=routes,
-                             label_dpcs=dict(zip(ids, label_dpcs.tolist(), strict=True)),
+                             label_dpcs=dict(zip(ids, label_dpcs.tolist(), strict=True)), probe=probe,
                              n_resamples=args.bootstrap_resamples)
         table["stratified"] = dict(strat, per_level=args.stratified)
         md += [f"## Level-stratified subset ({len(part)} of the images: up to {args.stratified} per level of each "

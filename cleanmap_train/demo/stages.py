@@ -269,7 +269,9 @@ def heldout_factor_table(ctx: StageContext, heldout, factor_set) -> dict:
     label DPCS; written to ``alignment/factor_table.json`` / ``.md``."""
     from ..data.labels import label_confidences
     from ..evaluation.factor_table import factor_table, factor_table_markdown
+    from ..evaluation.linear_probe import PROBE_NAME
     from ..factors import resolve_factor_set
+    from ..scoring.probe import probe_predictions
 
     keys = resolve_factor_set(factor_set)
     rows = read_jsonl(ctx.path(HELDOUT_SCORES))
@@ -279,14 +281,19 @@ def heldout_factor_table(ctx: StageContext, heldout, factor_set) -> dict:
     dpcs = label_confidences(heldout, factor_set=factor_set, variant=ctx.config.score.variant)["dpcs"]
     ids = [str(i) for i in heldout.select_columns(["id"])["id"]]
     a = ctx.config.alignment
+    probe_file = ctx.path("train", "final", PROBE_NAME)
+    probe = probe_predictions(ctx.path(MODEL_DIR), probe_file, heldout, source="held-out") \
+        if probe_file.is_file() else None
     table = factor_table(rows, heldout, factor_keys=keys, c_l_routes=routes,
-                         label_dpcs=dict(zip(ids, dpcs.tolist(), strict=True)),
+                         label_dpcs=dict(zip(ids, dpcs.tolist(), strict=True)), probe=probe,
                          n_resamples=a.bootstrap_resamples, seed=a.seed)
     ctx.path("alignment", "factor_table.json").write_text(json.dumps(table, indent=2) + "\n")
     ctx.path("alignment", "factor_table.md").write_text(factor_table_markdown(table) + "\n")
     for k, e in table["factors"].items():
         srcc = "-" if e["srcc"] is None else f"{e['srcc']:.3f}"
-        ctx.say(f"{k:<14s} SRCC {srcc}  MAE {e['mae']:.2f} (median answer {e['mae_median']:.2f})")
+        p = e.get("probe")
+        probe_text = f"  linear probe {p['srcc']:.3f}" if p and p.get("srcc") is not None else ""
+        ctx.say(f"{k:<14s} SRCC {srcc}  MAE {e['mae']:.2f} (median answer {e['mae_median']:.2f}){probe_text}")
     return table
 
 

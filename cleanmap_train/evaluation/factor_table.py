@@ -58,6 +58,7 @@ def compare(pred, ref, *, n_resamples: int = 1000, seed: int = 0) -> dict:
 def factor_table(pred_rows: Sequence[Mapping], labelled, *, factor_keys: Sequence[str],
                  c_l_routes: Mapping[str, Sequence[Mapping]] | None = None,
                  label_dpcs: Mapping[str, float] | None = None,
+                 probe: Mapping[str, Mapping[str, float]] | None = None,
                  n_resamples: int = 1000, seed: int = 0) -> dict:
     """Per-factor learning figures of ``cleanmap score`` rows against labels.
 
@@ -69,6 +70,9 @@ def factor_table(pred_rows: Sequence[Mapping], labelled, *, factor_keys: Sequenc
         c_l_routes: route name -> rows (``id``, ``c_l``) scored with that C_L route; each gives
             an ``s_l[route]`` entry comparing round(10 C_L) with the visibility label.
         label_dpcs: ``{id: label DPCS}``; gives the ``dpcs`` entry.
+        probe: ``{factor: {id: prediction}}`` of the tower's linear probe
+            (:mod:`.linear_probe`); gives each factor a ``probe`` entry (its SRCC and MAE on the
+            same images) and ``at_or_above_probe``.
     Returns:
         ``{"factors": {key: compare(...)}, "s_l": {route: ...}, "dpcs": ..., "n_images": int}``.
     """
@@ -81,6 +85,13 @@ def factor_table(pred_rows: Sequence[Mapping], labelled, *, factor_keys: Sequenc
         pairs = [(r, labels[str(r["id"])][k]) for r in rows if k in labels[str(r["id"])]]
         probs = np.array([r["distributions"][k] for r, _ in pairs], np.float64).reshape(-1, NUM_ANSWERS)
         out["factors"][k] = compare(expected_score(probs), [v for _, v in pairs], n_resamples=n_resamples, seed=seed)
+        if probe is not None and k in probe:
+            got = [(probe[k][str(r["id"])], v) for r, v in pairs if str(r["id"]) in probe[k]]
+            entry = compare([p for p, _ in got], [v for _, v in got], n_resamples=n_resamples, seed=seed)
+            out["factors"][k]["probe"] = {x: entry[x] for x in ("n", "srcc", "srcc_ci", "mae")}
+            model_srcc = out["factors"][k]["srcc"]
+            out["factors"][k]["at_or_above_probe"] = (None if model_srcc is None or entry["srcc"] is None
+                                                      else bool(model_srcc >= entry["srcc"]))
     for route, route_rows in (c_l_routes or {}).items():
         pairs = [(10.0 * float(r["c_l"]), labels[str(r["id"])][VISIBILITY_KEY]) for r in route_rows
                  if not r.get("error") and str(r["id"]) in labels and VISIBILITY_KEY in labels[str(r["id"])]]
@@ -105,17 +116,22 @@ def _ci(ci) -> str:
 
 def factor_table_markdown(table: dict) -> str:
     """The table as Markdown: one row per factor, then S_L per route and DPCS."""
-    lines = ["| | n | SRCC [95% CI] | MAE of E[S] | MAE of the median answer | learned |",
-             "|---|---|---|---|---|---|"]
+    probe = any("probe" in e for e in table["factors"].values())
+    extra = " linear probe SRCC (MAE) |" if probe else ""
+    lines = ["| | n | SRCC [95% CI] | MAE of E[S] | MAE of the median answer | learned |" + extra,
+             "|---|---|---|---|---|---|" + ("---|" if probe else "")]
     for k, e in table["factors"].items():
         learned = "yes" if e["mae"] < e["mae_median"] else "no"
+        p = e.get("probe")
+        tail = (f" {_f(p['srcc'])} ({_f(p['mae'])}) |" if p else " - |") if probe else ""
         lines.append(f"| {k} | {e['n']} | {_f(e['srcc'])}{_ci(e['srcc_ci'])} | {_f(e['mae'])} | "
-                     f"{_f(e['mae_median'])} | {learned} |")
+                     f"{_f(e['mae_median'])} | {learned} |" + tail)
+    dash = " - |" if probe else ""
     for route, e in table.get("s_l", {}).items():
         lines.append(f"| S_L = round(10 C_L), {route} C_L | {e['n']} | {_f(e['srcc'])}{_ci(e['srcc_ci'])} | "
-                     f"{_f(e['mae'])} | {_f(e['mae_median'])} | {'yes' if e['mae'] < e['mae_median'] else 'no'} |")
+                     f"{_f(e['mae'])} | {_f(e['mae_median'])} | {'yes' if e['mae'] < e['mae_median'] else 'no'} |" + dash)
     if "dpcs" in table:
         e = table["dpcs"]
         lines.append(f"| DPCS vs label DPCS | {e['n']} | {_f(e['srcc'])}{_ci(e['srcc_ci'])} | {_f(e['mae'])} | "
-                     f"{_f(e['mae_median'])} | {'yes' if e['mae'] < e['mae_median'] else 'no'} |")
+                     f"{_f(e['mae_median'])} | {'yes' if e['mae'] < e['mae_median'] else 'no'} |" + dash)
     return "\n".join(lines)

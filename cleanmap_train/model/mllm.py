@@ -56,7 +56,10 @@ from .vision import (
     weights_provenance,
 )
 
-Init = Literal["random", "pretrained"]
+#: How the base weights start: all random, all pretrained, or a pretrained tower under a random LLM
+#: (the CPU recipe: an ImageNet tower, a tiny LLaMA built from its config).
+Init = Literal["random", "pretrained", "pretrained_tower"]
+INITS = ("random", "pretrained", "pretrained_tower")
 CONFIG_NAME = "config.json"
 VISION_WEIGHTS = "vision_tower.safetensors"
 PROJECTOR_WEIGHTS = "projector.safetensors"
@@ -208,15 +211,17 @@ class CleanMapModel(nn.Module):
     @classmethod
     def from_config(cls, cfg: CleanMapConfig, init: Init = "random") -> CleanMapModel:
         """Build from an architecture. ``init="random"``: explicit random tower + LLM;
-        ``init="pretrained"``: strict loads of ``vision.pretrained_path`` and ``llm.name_or_path``."""
-        if init not in ("random", "pretrained"):
-            raise ValueError(f"init must be 'random' or 'pretrained', got {init!r}")
+        ``init="pretrained"``: strict loads of the tower's weights (``vision.pretrained_path`` or
+        ``vision.pretrained_package``) and ``llm.name_or_path``; ``init="pretrained_tower"``: the
+        tower's weights loaded strictly, the LLM random from ``llm.config``."""
+        if init not in INITS:
+            raise ValueError(f"init must be one of {', '.join(INITS)}, got {init!r}")
         if cfg.init_from:
             if init != "pretrained":
                 raise ValueError(f"init_from {cfg.init_from} gives pretrained weights; use init='pretrained'")
             return cls.from_pretrained(cfg.init_from, trainable=True, architecture=cfg)
-        tower = create_tower(cfg.vision, pretrained=init == "pretrained")
-        llm = build_llm(cfg, init)
+        tower = create_tower(cfg.vision, pretrained=init != "random")
+        llm = build_llm(cfg, "random" if init == "pretrained_tower" else init)
         tokenizer = load_tokenizer(cfg.template, cfg.llm.name_or_path)
         return cls(cfg, init, tower, llm, tokenizer)
 
@@ -229,9 +234,10 @@ class CleanMapModel(nn.Module):
         d = Path(directory)
         d.mkdir(parents=True, exist_ok=True)
         merged = self.lora_merged
-        save_tower = (include_base or merged or self.init == "random" or not self.config.vision.frozen
-                      or not self.config.vision.pretrained_path)  # e.g. an imported tower: no file to name
-        save_base = include_base or merged or self.init == "random"
+        vision = self.config.vision
+        save_tower = (include_base or merged or self.init == "random" or not vision.frozen
+                      or not (vision.pretrained_path or vision.pretrained_package))  # an imported tower: no file to name
+        save_base = include_base or merged or self.init in ("random", "pretrained_tower")
         weights = {"vision_tower": VISION_WEIGHTS if save_tower else None,
                    "llm_base": "llm_base" if save_base else None}
         if merged:
@@ -252,7 +258,7 @@ class CleanMapModel(nn.Module):
         self.tokenizer.save_pretrained(str(d / "tokenizer"))
         data = self.config.to_dict()
         data["weights"] = dict(weights, init=self.init)
-        if self.init == "pretrained" and self.config.vision.pretrained_package:
+        if self.init != "random" and self.config.vision.pretrained_package:
             # where the tower's weights came from (package, version, licence): the model card names it
             data["weights"]["vision_tower_source"] = weights_provenance(self.config.vision)
         atomic.write_json(d / CONFIG_NAME, data)
@@ -356,17 +362,29 @@ class CleanMapModel(nn.Module):
         # a frozen tower runs without autograd; the tower-pretraining stage unfreezes it for a while
         with torch.set_grad_enabled(torch.is_grad_enabled() and p.requires_grad):
             tokens = tower_tokens(self.vision_tower, pixel_values.to(device=p.device, dtype=p.dtype), self.config.vision)
-            merged = merge_adjacent_tokens(tokens, self.config.vision.merge_tokens)  # (B, N/4, 4C)
+        return self.encode_tokens(tokens)
+
+    def encode_tokens(self, tokens: torch.Tensor) -> torch.Tensor:
+        """Tower tokens (B, N, C) (computed now, or read from a training feature cache) -> merge
+        ``merge_tokens`` adjacent (B, N/4, 4C) -> project (B, N_img, D_llm)."""
+        merged = merge_adjacent_tokens(tokens.to(self.projector.proj.weight), self.config.vision.merge_tokens)
         return self.projector(merged)
 
     def embed_inputs(self, input_ids: torch.Tensor, image_mask: torch.Tensor,
                      pixel_values: torch.Tensor | None = None,
-                     image_embeds: torch.Tensor | None = None) -> torch.Tensor:
-        """Token embeddings (B, L, D) with the image slots (``image_mask``) replaced by image embeddings."""
-        if (pixel_values is None) == (image_embeds is None):
-            raise ValueError("give exactly one of pixel_values and image_embeds")
+                     image_embeds: torch.Tensor | None = None,
+                     vision_tokens: torch.Tensor | None = None) -> torch.Tensor:
+        """Token embeddings (B, L, D) with the image slots (``image_mask``) replaced by image embeddings
+        (from ``pixel_values``, cached tower ``vision_tokens`` (B, N, C) or ready ``image_embeds``)."""
+        if sum(x is not None for x in (pixel_values, image_embeds, vision_tokens)) != 1:
+            raise ValueError("give exactly one of pixel_values, vision_tokens and image_embeds")
         embeds = self.llm.get_input_embeddings()(input_ids)
-        img = self.encode_images(pixel_values) if image_embeds is None else image_embeds
+        if image_embeds is not None:
+            img = image_embeds
+        elif vision_tokens is not None:
+            img = self.encode_tokens(vision_tokens)
+        else:
+            img = self.encode_images(pixel_values)
         per_row = image_mask.sum(dim=1)
         if img.shape[0] != input_ids.shape[0] or bool((per_row != img.shape[1]).any()):
             raise ValueError(f"image slots per row {per_row.tolist()} do not match image embeddings {tuple(img.shape)}")
@@ -397,14 +415,17 @@ class CleanMapModel(nn.Module):
         return {"inputs_embeds": embeds, "attention_mask": batch["attention_mask"],
                 "position_ids": batch["position_ids"], "labels": batch["labels"]}
 
-    def forward(self, pixel_values: torch.Tensor | None, input_ids: torch.Tensor, attention_mask: torch.Tensor,
-                image_mask: torch.Tensor, labels: torch.Tensor | None = None,
-                position_ids: torch.Tensor | None = None, image_embeds: torch.Tensor | None = None,
+    def forward(self, pixel_values: torch.Tensor | None = None, input_ids: torch.Tensor | None = None,
+                attention_mask: torch.Tensor | None = None, image_mask: torch.Tensor | None = None,
+                labels: torch.Tensor | None = None, position_ids: torch.Tensor | None = None,
+                image_embeds: torch.Tensor | None = None, vision_tokens: torch.Tensor | None = None,
                 **llm_kwargs):
         """Teacher-forced pass; returns the transformers ``CausalLMOutputWithPast`` (``.loss`` when
         ``labels`` are given: cross-entropy over the answer + EOS tokens only). Give
-        ``pixel_values`` (B, 3, S, S) or precomputed ``image_embeds`` (B, N_img, D)."""
-        embeds = self.embed_inputs(input_ids, image_mask, pixel_values=pixel_values, image_embeds=image_embeds)
+        ``pixel_values`` (B, 3, S, S), a training feature cache's ``vision_tokens`` (B, N, C) or
+        precomputed ``image_embeds`` (B, N_img, D)."""
+        embeds = self.embed_inputs(input_ids, image_mask, pixel_values=pixel_values, image_embeds=image_embeds,
+                                   vision_tokens=vision_tokens)
         return self.llm(inputs_embeds=embeds, attention_mask=attention_mask, position_ids=position_ids,
                         labels=labels, **llm_kwargs)
 

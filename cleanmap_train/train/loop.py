@@ -43,6 +43,7 @@ from ..model import CleanMapModel, load_architecture
 from ..model.template import IGNORE_INDEX
 from .checkpoint import TrainerState, commit_checkpoint, make_state_hooks, resolve_resume, rotate_checkpoints
 from .evaluation import evaluate
+from .feature_cache import FeatureCache, cache_root, extract_features, save_linear_probe, tower_fingerprint
 from .kinds import MLLM_KIND, get_kind
 from .optim import build_optimizer, build_scheduler
 from .pretrain import run_stage
@@ -124,6 +125,7 @@ class _Run:
         set_seed(run.seed)  # before the model: tower, LLM and LoRA init are all seeded
         self._evaluate_fn = None
         self.pretrain_summary = None
+        self.feature_summary = None
         if recipe.kind != MLLM_KIND:  # a registered kind builds its parts, e.g. distill: a student
             parts = get_kind(recipe.kind).build_parts(recipe, self.accelerator)
             model, self._evaluate_fn = parts.model, parts.evaluate
@@ -135,12 +137,20 @@ class _Run:
             if recipe.model.gradient_checkpointing:
                 model.gradient_checkpointing_enable()
             self._build_data(model)
-            if recipe.pretrain.steps:
+            stage, features = recipe.pretrain, None
+            tower_trained_first = bool(stage.steps) and stage.train_tower
+            if recipe.data.feature_cache and not tower_trained_first:  # tokens of the frozen tower, once
+                features = self._tower_features(model, flips=bool(stage.steps) and stage.hflip)
+            if stage.steps:
                 self.pretrain_summary = run_stage(
-                    self.out, model, self.train_set.dataset, expand_tasks(recipe.data.tasks), recipe.pretrain,
+                    self.out, model, self.train_set.dataset, expand_tasks(recipe.data.tasks), stage,
                     run.seed, f"{recipe.data.path} (train)", self.accelerator, progress=run.progress_bar,
                     # the stage runs on the main process; with the run's cores as its threads
-                    threads=self.accelerator.num_processes if split_batch else None)
+                    threads=self.accelerator.num_processes if split_batch else None, features=features)
+            if recipe.data.feature_cache and features is None:  # the tower the first stage trained, frozen now
+                features = self._tower_features(model, flips=False)
+            if features is not None:
+                self.train_set.use_features(features)
         self.raw_model = model
         optimizer = build_optimizer(model, recipe.optim)
         self.model, self.optimizer, self.loader = self.accelerator.prepare(model, optimizer, self.loader)
@@ -165,6 +175,19 @@ class _Run:
         # stores the all-process totals and the main process takes them back on resume
         restored = [self.state.window_loss_sum, float(self.state.window_batches)] if self.is_main else [0.0, 0.0]
         self.window = torch.tensor(restored, dtype=torch.float64, device=self.accelerator.device)
+
+    def _tower_features(self, model: CleanMapModel, flips: bool):
+        """Every training row's tower tokens from the cache beside the dataset (computed where missing,
+        the rows split over the processes); see :mod:`.feature_cache`."""
+        data = self.recipe.data
+        if not model.config.vision.frozen:
+            raise ValueError("data.feature_cache needs a frozen tower (vision.frozen: true): a trained tower's "
+                             "tokens change every step")
+        cache = FeatureCache(cache_root(data.path, data.feature_cache_dir), tower_fingerprint(model))
+        tokens, self.feature_summary = extract_features(
+            model, self.train_set.dataset, cache, flips, self.accelerator, f"{data.path} (train)",
+            progress=self.recipe.run.progress_bar)
+        return tokens
 
     def _build_data(self, model: CleanMapModel) -> None:
         self.train_set, self.eval_set = training_sets(self.recipe.data, model.image_transform)
@@ -299,7 +322,7 @@ class _Run:
                 st.batches_in_epoch += 1
                 self.window[0] += loss.detach().double()
                 self.window[1] += 1
-                samples += batch["pixel_values"].shape[0] * acc.num_processes
+                samples += batch["input_ids" if "input_ids" in batch else "pixel_values"].shape[0] * acc.num_processes
                 if not acc.sync_gradients:
                     continue
                 st.global_step += 1
@@ -328,6 +351,8 @@ class _Run:
         seconds = loop_seconds - side_seconds["eval"] - side_seconds["checkpoint"]  # training steps only
         train_cpu = cpu_seconds() - c0 - side_seconds["cpu"]
         final = self._save_final()
+        if self.is_main and self.train_set is not None and getattr(self.train_set, "features", None) is not None:
+            self.probe_summary = save_linear_probe(final, self.train_set, self.recipe.data.tasks)
         steps_run = st.global_step - start_step
         summary = {"steps": steps_run, "global_step": st.global_step, "total_steps": self.total_steps,
                    "processes": acc.num_processes, "train_seconds": round(seconds, 3), "loop_seconds": round(loop_seconds, 3),
@@ -341,6 +366,10 @@ class _Run:
                    "eval_examples": len(self.eval_set), "last_log": last_log, "resumed_from": str(self.checkpoint or "")}
         if getattr(self.eval_set, "split", None):  # how the held-out rows were chosen (train.samples)
             summary["heldout_split"] = self.eval_set.split
+        if self.feature_summary is not None:
+            summary["feature_cache"] = self.feature_summary
+        if getattr(self, "probe_summary", None):
+            summary["linear_probe"] = self.probe_summary
         if self.pretrain_summary is not None:
             summary["pretrain"] = {k: self.pretrain_summary[k] for k in ("steps", "train_seconds", "loaded")}
             summary["pretrain"]["last_loss"] = self.pretrain_summary["losses"][-1]["loss"]

@@ -59,6 +59,7 @@ class PretrainSection:
     weight_decay: float = 0.01           # AdamW weight decay on matrices
     warmup_ratio: float = 0.05           # linear warmup over this fraction of the stage's steps
     hflip: bool = True                   # mirror half the images (every factor label is mirror-invariant)
+    train_tower: bool = True             # train the tower too (a random one); false: projector + read-outs only
     logging_steps: int = 50              # one loss entry in pretrain_summary.json per this many steps
 
     def __post_init__(self):
@@ -155,29 +156,37 @@ def factor_tasks(tasks: tuple[str, ...]) -> tuple[str, ...]:
 
 
 def pretrain_tower(model, dataset: datasets.Dataset, tasks: tuple[str, ...], section: PretrainSection,
-                   seed: int, source: str = "training data", progress: bool = False) -> dict:
+                   seed: int, source: str = "training data", progress: bool = False,
+                   features: torch.Tensor | None = None) -> dict:
     """Run the stage on ``model`` (a :class:`~cleanmap_train.model.CleanMapModel`) in place.
 
     ``dataset`` is the training split (an image column and the factor label columns). Trains
-    the tower and projector with a throw-away :class:`FactorReadout`; returns the summary
-    (losses, seconds). The tower's ``requires_grad`` and train/eval mode are restored afterwards.
+    the projector (and the tower, with ``section.train_tower``) with a throw-away
+    :class:`FactorReadout`; returns the summary (losses, seconds). The tower's ``requires_grad``
+    and train/eval mode are restored afterwards. ``features``: the frozen tower's cached tokens of
+    every row, (rows, V, N, C) (train.feature_cache; V = 2 holds the mirrored view at index 1),
+    read instead of running the tower; only with ``train_tower`` off.
     """
+    if features is not None and section.train_tower:
+        raise ValueError("pretrain: cached tower features cannot train the tower; set pretrain.train_tower: false")
     tasks = factor_tasks(tasks) + pretrain_lane_tasks(tasks)
     if not factor_tasks(tasks):
         raise ValueError("pretrain: the recipe has no factor task to pretrain the tower on")
     swap, unknown = mirrored_columns(tasks)
     t0 = time.perf_counter()
     targets = answer_targets(dataset, tasks, source)
-    pixels = decode_images(dataset, model.image_transform, source)
+    pixels = decode_images(dataset, model.image_transform, source) if features is None else features
     decode_seconds = time.perf_counter() - t0
     device = model.device
     with torch.random.fork_rng(devices=[]):  # the read-out's init must not move the global RNG
         torch.manual_seed(seed * 1_000_003 + 17)
         readout = FactorReadout(model.num_image_tokens, model.projector.proj.out_features, len(tasks)).to(device)
     tower_grad = [p.requires_grad for p in model.vision_tower.parameters()]
-    model.vision_tower.requires_grad_(True)
-    model.vision_tower.train()
-    params = [p for m in (model.vision_tower, model.projector, readout) for p in m.parameters()]
+    trained = (model.vision_tower, model.projector, readout) if section.train_tower else (model.projector, readout)
+    if section.train_tower:
+        model.vision_tower.requires_grad_(True)
+        model.vision_tower.train()
+    params = [p for m in trained for p in m.parameters()]
     decay = [p for p in params if p.ndim >= 2]
     plain = [p for p in params if p.ndim < 2]
     opt = torch.optim.AdamW([{"params": decay, "weight_decay": section.weight_decay},
@@ -189,13 +198,19 @@ def pretrain_tower(model, dataset: datasets.Dataset, tasks: tuple[str, ...], sec
     for step in tqdm(range(1, section.steps + 1), desc="pretrain tower", dynamic_ncols=True, disable=not progress):
         idx = torch.randint(0, len(pixels), (section.batch_size,), generator=gen)
         x, y = pixels[idx], targets[idx]
-        if section.hflip:
-            flip = torch.rand(section.batch_size, generator=gen) < 0.5
-            x = torch.where(flip[:, None, None, None], x.flip(-1), x)
+        flip = torch.rand(section.batch_size, generator=gen) < 0.5 if section.hflip else None
+        if flip is not None:
             mirrored = y[:, swap]  # a mirror swaps the left and right lines (factor labels do not move)
             mirrored[:, unknown] = -100
             y = torch.where(flip[:, None], mirrored, y)
-        logits = readout(model.encode_images(x.to(device)))  # (B, tasks, 11)
+        if features is None:
+            if flip is not None:
+                x = torch.where(flip[:, None, None, None], x.flip(-1), x)
+            embeds = model.encode_images(x.to(device))
+        else:  # (B, V, N, C): the mirrored view where flipped
+            view = flip.long() if flip is not None and x.shape[1] > 1 else torch.zeros(len(idx), dtype=torch.long)
+            embeds = model.encode_tokens(x[torch.arange(len(idx)), view].to(device))
+        logits = readout(embeds)  # (B, tasks, 11)
         loss = F.cross_entropy(logits.reshape(-1, NUM_ANSWERS), y.reshape(-1).to(device), ignore_index=-100)
         opt.zero_grad(set_to_none=True)
         loss.backward()
@@ -213,6 +228,7 @@ def pretrain_tower(model, dataset: datasets.Dataset, tasks: tuple[str, ...], sec
     model.train(model.training)  # re-applies the frozen tower's eval mode
     return {"steps": section.steps, "batch_size": section.batch_size, "tasks": list(tasks),
             "images": len(pixels), "decode_seconds": round(decode_seconds, 3),
+            "from_feature_cache": features is not None,
             "train_seconds": round(time.perf_counter() - t1, 3), "losses": losses}
 
 
@@ -275,7 +291,8 @@ def intra_op_threads(n: int | None):
 
 
 def run_stage(out: Path, model, dataset: datasets.Dataset, tasks: tuple[str, ...], section: PretrainSection,
-              seed: int, source: str, accelerator, progress: bool = False, threads: int | None = None) -> dict:
+              seed: int, source: str, accelerator, progress: bool = False, threads: int | None = None,
+              features: torch.Tensor | None = None) -> dict:
     """The stage of a run: load it from ``out`` if it was done, else train and save it.
 
     Under several processes the main process trains and saves; the others wait and load it.
@@ -294,7 +311,7 @@ def run_stage(out: Path, model, dataset: datasets.Dataset, tasks: tuple[str, ...
         return dict(summary, loaded=True)
     if accelerator.is_main_process:
         with intra_op_threads(threads):
-            summary = pretrain_tower(model, dataset, tasks, section, seed, source, progress)
+            summary = pretrain_tower(model, dataset, tasks, section, seed, source, progress, features)
         summary["threads"] = threads or torch.get_num_threads()
         summary.update(settings=to_dict(section), seed=seed)
         save_stage(out, model, summary)

@@ -54,7 +54,7 @@ class ModelSection:
     """Which architecture, how it starts, and which parts are trained."""
 
     architecture: str                    # name in cleanmap_train/model/configs or a file path
-    init: Literal["random", "pretrained"] = "random"
+    init: Literal["random", "pretrained", "pretrained_tower"] = "random"
     overrides: dict[str, Any] = field(default_factory=dict)  # dotted architecture keys, e.g. vision.frozen
     gradient_checkpointing: bool = False
 
@@ -84,6 +84,10 @@ class DataSection:
     eval_max_rows: int | None = 200      # cap on held-out rows evaluated (None: all)
     max_train_rows: int | None = None    # cap on training rows (None: all)
     num_workers: int = 0                 # DataLoader worker processes
+    # frozen-tower tokens computed once per training image and read by every step (train.feature_cache);
+    # needs vision.frozen; scoring and export still run the tower
+    feature_cache: bool = False
+    feature_cache_dir: str | None = None  # where the cache lives (null: DATA_DIR/tower_features)
 
     def __post_init__(self):
         tasks = expand_tasks(self.tasks)

@@ -112,19 +112,31 @@ class TaskExampleDataset(torch.utils.data.Dataset):
         self.source = source
         #: how the rows of this split were chosen (:attr:`HeldOutSplit.record`), when known
         self.split = split
+        #: (rows, V, N, C) frozen-tower tokens of every row (train.feature_cache), or None
+        self.features: torch.Tensor | None = None
+
+    def use_features(self, tokens: torch.Tensor) -> None:
+        """Serve each example's tower tokens (``tokens[row, 0]``: the unmirrored view) instead of its
+        decoded image (``vision_tokens`` instead of ``pixel_values``)."""
+        if tokens.shape[0] != len(self.dataset):
+            raise ValueError(f"{self.source}: {tokens.shape[0]} rows of features for {len(self.dataset)} rows")
+        self.features = tokens
 
     def __len__(self) -> int:
         return len(self.examples)
 
     def __getitem__(self, k: int) -> dict:
         ex = self.examples[k]
+        if self.features is not None:
+            return {"vision_tokens": self.features[ex.row, 0].float(), "prompt": ex.prompt, "answer": ex.answer,
+                    "task": ex.task}
         image = load_image(self.images[ex.row]["image"], f"{self.source} {_row_name(self.dataset, ex.row)}")
         pixels = self.image_transform(image)
         return {"pixel_values": pixels, "prompt": ex.prompt, "answer": ex.answer, "task": ex.task}
 
 
 class InstructionCollator:
-    """Items -> a model batch: ``pixel_values`` (B,3,S,S) + the tokenised prompts with answers,
+    """Items -> a model batch: ``pixel_values`` (B,3,S,S) (or cached ``vision_tokens`` (B,N,C)) + the tokenised prompts with answers,
     right-padded, labels only on answer + EOS (see :class:`PromptTokenizer`)."""
 
     def __init__(self, prompt_tokenizer: PromptTokenizer):
@@ -133,7 +145,8 @@ class InstructionCollator:
     def __call__(self, items: list[dict]) -> dict[str, torch.Tensor]:
         batch = self.prompt_tokenizer.batch([it["prompt"] for it in items], [it["answer"] for it in items],
                                             padding_side="right")
-        batch["pixel_values"] = torch.stack([it["pixel_values"] for it in items])
+        image = "vision_tokens" if "vision_tokens" in items[0] else "pixel_values"
+        batch[image] = torch.stack([it[image] for it in items])
         return batch
 
 

@@ -22,10 +22,11 @@ REPO = Path(__file__).resolve().parents[2]
 
 
 def test_names_are_the_shipped_files():
-    assert available_architectures() == ["paper", "tiny", "tiny_conv", "tiny_cpu"]
+    assert available_architectures() == ["paper", "tiny", "tiny_conv", "tiny_cpu", "tiny_cpu_random_tower"]
     assert available_architectures() == sorted(p.stem for p in CONFIG_DIR.glob("*.json"))
     assert available_students() == ["student_efficientnet_lite0", "student_resnet10t_half"]
-    assert load_architecture("tiny_cpu").vision.model_name == "lcnet_050"
+    assert load_architecture("tiny_cpu").vision.model_name == "efficientnet_lite0"
+    assert load_architecture("tiny_cpu_random_tower").vision.model_name == "lcnet_050"
 
 
 def test_docs_list_every_architecture():
@@ -58,7 +59,7 @@ def test_student_and_model_load_the_same_way(tmp_path):
     with pytest.raises(ConfigError) as e:
         load_architecture("no_such_arch")
     assert str(e.value) == ("architecture 'no_such_arch': neither a file nor a known name "
-                            "(known: paper, tiny, tiny_conv, tiny_cpu)")
+                            "(known: paper, tiny, tiny_conv, tiny_cpu, tiny_cpu_random_tower)")
     broken = tmp_path / "broken.json"
     broken.write_text("{")
     with pytest.raises(ConfigError, match=r"broken\.json: not a valid architecture file"):

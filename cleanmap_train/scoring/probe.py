@@ -1,0 +1,45 @@
+"""The linear probe's predictions on labelled images, through the model's own frozen tower.
+
+:mod:`cleanmap_train.evaluation.linear_probe` fits the probe on the training images' cached tokens;
+this module runs the same tower (the model directory's, on the images themselves) over held-out
+images and applies it, so a factor table can show the probe's SRCC beside the model's.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from ..data.images import load_image
+from ..evaluation.linear_probe import LinearProbe, pooled_features
+
+
+def probe_predictions(model_dir: str | Path, probe_path: str | Path, dataset, batch_size: int = 64,
+                      source: str = "images") -> dict[str, dict[str, float]]:
+    """``{factor: {id: predicted label}}`` for every row of ``dataset`` (an ``id`` and an ``image``
+    column), from the tower of the ``cleanmap_mllm`` directory ``model_dir``."""
+    import datasets
+
+    from ..model import CleanMapModel
+    from ..model.vision import tower_tokens
+
+    probe = LinearProbe.load(probe_path)
+    model = CleanMapModel.from_pretrained(model_dir)
+    tower, cfg = model.vision_tower.eval(), model.config.vision
+    images = dataset.select_columns(["id", "image"])
+    if isinstance(images.features["image"], datasets.Image):
+        images = images.cast_column("image", datasets.Image(decode=False))
+    ids, feats = [], []
+    p = next(tower.parameters())
+    for start in range(0, len(images), batch_size):
+        part = images[start:start + batch_size]
+        x = torch.stack([model.image_transform(load_image(v, f"{source} row {start + k}"))
+                         for k, v in enumerate(part["image"])])
+        with torch.no_grad():
+            t = tower_tokens(tower, x.to(device=p.device, dtype=p.dtype), cfg)
+        feats.append(pooled_features(t.float().cpu().numpy()))
+        ids += [str(i) for i in part["id"]]
+    pred = probe.predict(np.concatenate(feats))
+    return {k: dict(zip(ids, v.tolist(), strict=True)) for k, v in pred.items()}
