@@ -77,7 +77,7 @@ def run(args) -> int:
         raise UsageError(str(e)) from None
     try:
         with OutputLock(args.out):
-            report = export_checkpoint(src, args.out, merge_lora=args.merge_lora, scoring_config=config,
+            report = export_checkpoint(args.checkpoint, args.out, merge_lora=args.merge_lora, scoring_config=config,
                                        overwrite=args.force, device=args.device,
                                        tolerance=PARITY_TOLERANCE if args.tolerance is None else args.tolerance,
                                        format=args.format, opset=args.opset, quantize=args.quantize)

@@ -134,6 +134,25 @@ def _write_and_verify(src: Path, out: Path, write, reference, parity_cfg: Scorin
     return report
 
 
+def check_out(checkpoint: Path, src: Path, out: Path, overwrite: bool) -> None:
+    """Refuse an ``out`` that the export would destroy before it is done: the checkpoint itself, a
+    folder inside it or one that holds it (``overwrite`` replaces ``out`` whole), and, with
+    ``overwrite``, a non-empty folder that is no earlier export (no :data:`EXPORT_INFO_NAME`: a run
+    directory, a home folder)."""
+    target = out.resolve()
+    for given in dict.fromkeys((checkpoint, src)):
+        where = given.resolve()
+        if target == where or target.is_relative_to(where) or where.is_relative_to(target):
+            rel = "is" if target == where else "lies inside" if target.is_relative_to(where) else "holds"
+            raise ExportError(f"{out}: {rel} the checkpoint {given}; export to another folder")
+    if out.exists() and (not out.is_dir() or any(out.iterdir())):
+        if not overwrite:
+            raise ExportError(f"{out}: exists and is not empty (pass overwrite / --force to replace it)")
+        if not (out / EXPORT_INFO_NAME).is_file():
+            raise ExportError(f"{out}: --force replaces an earlier export (with {EXPORT_INFO_NAME}); this "
+                              f"{'folder' if out.is_dir() else 'file'} is not one: export to another folder")
+
+
 def export_checkpoint(checkpoint: str | Path, out: str | Path, *, merge_lora: bool = False,
                       scoring_config: ScoringConfig | None = None, overwrite: bool = False,
                       tolerance: float = PARITY_TOLERANCE, device: str | None = None,
@@ -158,8 +177,7 @@ def export_checkpoint(checkpoint: str | Path, out: str | Path, *, merge_lora: bo
     """
     src = resolve_checkpoint(checkpoint)
     out = Path(out)
-    if out.exists() and any(out.iterdir()) and not overwrite:
-        raise ExportError(f"{out}: exists and is not empty (pass overwrite / --force to replace it)")
+    check_out(Path(checkpoint), src, out, overwrite)
     config = scoring_config or ScoringConfig.for_directory(src)
     model_type = read_model_config(src)["model_type"]
     report = {"checkpoint": str(src), "out": str(out), "model_type": model_type, "merge_lora": merge_lora,
