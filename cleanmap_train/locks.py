@@ -370,6 +370,18 @@ def _inside(path: Path, folder: Path) -> bool:
     return Path(folder).is_dir() and Path(path).resolve().is_relative_to(Path(folder).resolve())
 
 
+def refuse_inputs(out: Output, inputs: list[tuple[str, Path | None]]) -> None:
+    """Raise :class:`OutputRefused` when ``out`` is one of ``inputs`` (``(flag, path)``; None is
+    skipped) or, for a folder, holds one: writing (or clearing) it would destroy that input."""
+    for flag, given in inputs:
+        if given is None:
+            continue
+        if _same_path(out.path, Path(given)) or _inside(Path(given), out.path):
+            what = "is" if _same_path(out.path, Path(given)) else "holds"
+            raise OutputRefused(f"{out.named()} {what} the {flag} input {given}; writing it would destroy "
+                                f"that input: give another {out.flag}")
+
+
 def claim_outputs(outputs: list[Output], inputs: list[tuple[str, Path | None]] = (), *, overwrite: bool,
                   files: bool = False) -> None:
     """:func:`claim_output` for every output of a command, each checked before any is deleted.
@@ -384,13 +396,7 @@ def claim_outputs(outputs: list[Output], inputs: list[tuple[str, Path | None]] =
     for i, out in enumerate(outputs):
         if files and out.path.is_dir():
             raise OutputRefused(f"{out.named()} is a folder; it names a file to write")
-        for flag, given in inputs:
-            if given is None:
-                continue
-            if _same_path(out.path, Path(given)) or _inside(Path(given), out.path):
-                what = "is" if _same_path(out.path, Path(given)) else "holds"
-                raise OutputRefused(f"{out.named()} {what} the {flag} input {given}; writing it would destroy "
-                                    f"that input: give another {out.flag}")
+        refuse_inputs(out, inputs)
         for earlier in outputs[:i]:
             if _same_path(out.path, earlier.path):
                 raise OutputRefused(f"{out.named()} is also {earlier.named()}; give each output its own path")

@@ -189,3 +189,16 @@ def test_a_malformed_override_value_is_one_line_exit_2(tmp_path, data_dir, capsy
     assert main(["fusion", "run", "--prior", str(tmp_path / "p.geojson"), "--local-maps", str(tmp_path / "l.geojson"),
                  "--out", str(tmp_path / "u.geojson"), "--set", override]) == 2
     assert capsys.readouterr().err == f"cleanmap fusion: error: override {override!r}: not valid YAML: {problem}\n"
+
+
+def test_overwrite_refuses_an_output_dir_that_holds_the_dataset(tmp_path, monkeypatch, capsys):
+    """--overwrite deletes what the output directory holds: the dataset inside it would go too."""
+    out = tmp_path / "run"
+    data = out / "data"
+    data.mkdir(parents=True)
+    (data / "state.json").write_text("{}")
+    monkeypatch.setattr(train_package, "train", lambda recipe, resume=None: pytest.fail("trained"))
+    assert main(["train", "--config", str(TINY), "--data", str(data), "--output-dir", str(out), "--overwrite"]) == 2
+    assert capsys.readouterr().err == (f"cleanmap train: error: --output-dir {out} holds the --data input {data}; "
+                                       "writing it would destroy that input: give another --output-dir\n")
+    assert (data / "state.json").read_text() == "{}"

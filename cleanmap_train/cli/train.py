@@ -72,7 +72,8 @@ def run_train(args) -> int:
         raise UsageError(str(e)) from None
     try:
         with locked_output(out, is_main=is_main_process(),
-                           prepare=lambda: _claim_output_dir(out, args.resume is not None, args.overwrite)):
+                           prepare=lambda: _claim_output_dir(out, args.resume is not None, args.overwrite,
+                                                             [("--data", recipe.data.path), ("--config", args.config)])):
             result = train(recipe, resume=args.resume)
     except OutputRefused as e:
         if not is_main_process():  # the main process says why
@@ -94,11 +95,14 @@ def run_train(args) -> int:
     return 0
 
 
-def _claim_output_dir(out: Path, resume: bool, overwrite: bool) -> None:
+def _claim_output_dir(out: Path, resume: bool, overwrite: bool, inputs=()) -> None:
     """Under the output's lock: refuse a directory holding an earlier run unless ``resume`` or
-    ``overwrite`` (see :func:`cleanmap_train.locks.claim_output`)."""
-    from ..locks import claim_output
+    ``overwrite`` (see :func:`cleanmap_train.locks.claim_output`); with ``overwrite``, one that holds
+    an input (``(flag, path)``: the dataset, the recipe), which the deletion would take with it."""
+    from ..locks import Output, claim_output, refuse_inputs
 
+    if overwrite:
+        refuse_inputs(Output("--output-dir", out), list(inputs))
     claim_output(out, "--output-dir", overwrite=overwrite, keep=resume,
                  hint="give --resume to continue that run, --overwrite to delete it and start again, "
                       "or another --output-dir")
