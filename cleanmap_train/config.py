@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import types
 import typing
 from pathlib import Path
@@ -90,6 +91,8 @@ def _convert(value: Any, tp: Any, where: str) -> Any:
     args = typing.get_args(tp)
     if tp is Any:
         return value
+    if isinstance(value, float) and not math.isfinite(value):  # YAML's .nan, .inf: range checks let NaN by
+        raise ConfigError(f"{where}: expected a finite number, got {value!r}")
     if origin in (Union, types.UnionType):
         if value is None and type(None) in args:
             return None

@@ -240,12 +240,14 @@ def _origin(args):
 
 def _read_prior(args):
     """``(lanes, lane -> link area, frame, Lanelet2Map or None)``."""
-    from ..fusion import read_lane_map, read_lanelet2
+    from ..fusion import MapError, read_lane_map, read_lanelet2
     from ..fusion.geo import GeoFrame
 
     origin = _origin(args)
     if args.prior.suffix.lower() == ".osm":
         types = tuple(t.strip() for t in args.line_types.split(",") if t.strip())
+        if not types:
+            raise MapError(f"--line-types {args.line_types!r} names no way type (e.g. line_thin,line_thick)")
         lmap = read_lanelet2(args.prior, origin=origin, line_types=types)
         return lmap.lanes, {}, lmap.frame, lmap
     f = read_lane_map(args.prior, GeoFrame(*origin) if origin else None)

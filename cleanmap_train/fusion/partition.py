@@ -50,8 +50,8 @@ def partition_link_areas(prior: list[LaneLine], local_maps: list[LocalMap], *,
                          margin: float = 20.0) -> Partition:
     """The job's :class:`~.maps.LinkArea` s (module docstring); ``prior_area`` maps a prior lane
     id to its link area where the prior says so."""
-    if margin < 0:
-        raise ValueError(f"margin must be >= 0 m, got {margin}")
+    if not 0 <= margin < float("inf"):  # NaN too: no prior lane would take part, every fused lane "added"
+        raise ValueError(f"margin must be >= 0 m, got {margin} (a finite number of metres)")
     prior_area = prior_area or {}
     part = Partition([], {})
     for area_id, maps in group_local_maps(local_maps).items():

@@ -148,3 +148,19 @@ def test_fusion_run_on_a_full_disk_exits_1_in_one_line(osm_path, tmp_path):
     assert again.returncode == 0, again.stderr
     assert sorted(p.name for p in tmp_path.iterdir()) == ["local.geojson", "upd.geojson", "upd.osm",
                                                           "upd.report.json"]
+
+
+def test_odd_numbers_in_flags_and_settings_are_refused(inputs, tmp_path, capsys):
+    """A NaN margin let no prior lane take part (every fused lane was "added"); a NaN DBSCAN eps
+    passed the `> 0` check and failed every link area; an empty --line-types read nothing."""
+    prior, local = inputs
+    base = _run(prior, local, "--out", str(tmp_path / "u.geojson"))
+    assert main([*base, "--set", "dbscan.eps=.nan"]) == 2
+    assert capsys.readouterr().err == "cleanmap fusion: error: --set: dbscan.eps: expected a finite number, got nan\n"
+    assert main([*base, "--line-types", ","]) == 2
+    assert capsys.readouterr().err == ("cleanmap fusion: error: --line-types ',' names no way type (e.g. "
+                                       "line_thin,line_thick)\n")
+    from cleanmap_train.fusion.partition import partition_link_areas
+
+    with pytest.raises(ValueError, match=r"margin must be >= 0 m, got nan \(a finite number of metres\)"):
+        partition_link_areas([], [], margin=float("nan"))
