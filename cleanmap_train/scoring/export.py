@@ -175,6 +175,8 @@ def export_checkpoint(checkpoint: str | Path, out: str | Path, *, merge_lora: bo
     Raises:
         ExportError / ExportParityError; on failure nothing is left at ``out``.
     """
+    if not tolerance >= 0:  # NaN too: every parity check would fail, each reported as a model's
+        raise ExportError(f"tolerance must be >= 0, got {tolerance}")
     src = resolve_checkpoint(checkpoint)
     out = Path(out)
     check_out(Path(checkpoint), src, out, overwrite)

@@ -32,3 +32,10 @@ def test_force_replaces_an_earlier_export_only(checkpoint, tmp_path, capsys):
     assert capsys.readouterr().err == (f"cleanmap export: error: {mine}: --force replaces an earlier export (with "
                                        "export_info.json); this folder is not one: export to another folder\n")
     assert sorted(p.name for p in mine.iterdir()) == ["todo.txt"]
+
+
+def test_a_nan_or_negative_tolerance_is_refused(checkpoint, tmp_path, capsys):
+    for value in ("nan", "-1e-4"):
+        assert main(_export(checkpoint, tmp_path / "e", f"--tolerance={value}")) == 2
+        assert capsys.readouterr().err == f"cleanmap export: error: tolerance must be >= 0, got {float(value)}\n"
+    assert not (tmp_path / "e").exists()
