@@ -29,6 +29,7 @@ def data_dir(tmp_path):
     """A directory the CLI accepts as ``--data`` (training itself is replaced in these tests)."""
     d = tmp_path / "data"
     d.mkdir()
+    (d / "state.json").write_text("{}")  # what marks a save_to_disk folder
     return d
 
 
@@ -202,3 +203,15 @@ def test_overwrite_refuses_an_output_dir_that_holds_the_dataset(tmp_path, monkey
     assert capsys.readouterr().err == (f"cleanmap train: error: --output-dir {out} holds the --data input {data}; "
                                        "writing it would destroy that input: give another --output-dir\n")
     assert (data / "state.json").read_text() == "{}"
+
+
+def test_a_data_path_that_is_no_saved_dataset_is_one_line_exit_2(tmp_path, monkeypatch, capsys):
+    monkeypatch.setattr(train_package, "train", lambda recipe, resume=None: pytest.fail("trained"))
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    for data in (empty, TINY):
+        assert main(["train", "--config", str(TINY), "--data", str(data), "--output-dir", str(tmp_path / "run")]) == 2
+        assert capsys.readouterr().err == (f"cleanmap train: error: data {data}: not a dataset saved with "
+                                           "save_to_disk (no state.json or dataset_dict.json); make one with "
+                                           "cleanmap data synth, import or degrade\n")
+    assert not (tmp_path / "run").exists()

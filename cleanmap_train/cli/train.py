@@ -64,6 +64,9 @@ def run_train(args) -> int:
         raise UsageError("data.path is not set: give --data DIR (a datasets save_to_disk directory)")
     if not Path(recipe.data.path).exists():
         raise UsageError(f"data {recipe.data.path}: no such dataset directory")
+    if not any((Path(recipe.data.path) / m).is_file() for m in ("state.json", "dataset_dict.json")):
+        raise UsageError(f"data {recipe.data.path}: not a dataset saved with save_to_disk (no state.json or "
+                         "dataset_dict.json); make one with cleanmap data synth, import or degrade")
     out = Path(recipe.run.output_dir)
     args.output_dir = out  # where a failed write is reported (cli.write_failure_line)
     try:  # before the lock and any work: a --resume without a usable checkpoint is the user's error
