@@ -55,6 +55,7 @@ def test_a_full_disk_with_overwrite_keeps_the_earlier_dataset(tmp_path, monkeypa
     assert sorted(p.name for p in tmp_path.iterdir()) == ["synth"]
 
 
+@pytest.mark.slow
 def test_cleanmap_data_synth_on_a_full_disk_exits_1_in_one_line(tmp_path):
     """The real command under a file-size limit (RLIMIT_FSIZE: EFBIG, what a full disk does to a writer)."""
     out = tmp_path / "synth"

@@ -115,6 +115,7 @@ def test_reproduce_refuses_an_out_folder_that_holds_its_map(tmp_path, capsys):
     assert (out / "m.osm").read_text() == OSM
 
 
+@pytest.mark.slow
 def test_fusion_run_on_a_full_disk_exits_1_in_one_line(osm_path, tmp_path):
     """The real command under a file-size limit (RLIMIT_FSIZE: what a full disk does to a writer): the
     Lanelet2 map does not fit, nothing is left, and the rerun with room writes everything."""
