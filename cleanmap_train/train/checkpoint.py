@@ -153,6 +153,11 @@ def check_resumable(checkpoint: Path) -> None:
     for name in TORCH_STATE_FILES:
         path = checkpoint / name
         if not path.is_file():
+            # DeepSpeed and sharded FSDP keep the state in folders of their own (pytorch_model/,
+            # optimizer_0/), which their engines read
+            if any(p.is_dir() for p in checkpoint.glob(f"{path.stem.split('_')[0]}*")) or \
+                    (checkpoint / "pytorch_model").is_dir():
+                continue
             raise CheckpointError(f"{path}: missing; {checkpoint} is not a complete training checkpoint")
         _load_state_file(path)
     rng = sorted(checkpoint.glob(RNG_STATE_GLOB))
