@@ -133,6 +133,40 @@ def streetlight_glare(frame: Frame, severity: float, rng: np.random.Generator) -
     return frame.with_image(to_uint8(img))
 
 
+#: Sun glare: exposure gain at severity 10, bloom radius (fraction of the width) at severity 0
+#: and 10, and the strength of the veil around the sun and of its glint on the road at 10.
+GLARE_GAIN_AT_10 = 1.0
+GLARE_BLOOM_RADIUS = (0.03, 0.12)
+GLARE_VEIL_AT_10 = 0.8
+GLARE_GLINT_AT_10 = 0.95
+
+
+def _sun_glare(frame: Frame, img: np.ndarray, u: float, sun_u: float, sun_v: float) -> np.ndarray:
+    """A low sun ahead at (``sun_u``, ``sun_v``) pixels: over-exposure with a soft shoulder (highlights
+    roll off instead of clipping flat), the sun disc with its bloom, a veil of scattered light that
+    lowers contrast most near the sun, and the sun's glint on the road surface below it, in which
+    the paint is as bright as the road. ``img``: float RGB in [0, 1]; ``u``: severity / 10."""
+    h, w = frame.size
+    yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
+    dist = np.hypot(xx - sun_u, yy - sun_v) / w
+    a = 0.05 + 0.8 * u
+    x = img * (1.0 + GLARE_GAIN_AT_10 * (0.5 * u + 0.5 * u**4))
+    img = (1.0 - np.exp(-a * x)) / (1.0 - np.exp(-a))
+    radius = GLARE_BLOOM_RADIUS[0] + (GLARE_BLOOM_RADIUS[1] - GLARE_BLOOM_RADIUS[0]) * u
+    bloom = 1.0 / (1.0 + (dist / radius) ** 2)
+    disc = np.clip((0.012 + 0.012 * u - dist) * w + 0.5, 0.0, 1.0)  # the sun, anti-aliased
+    veil = GLARE_VEIL_AT_10 * (0.3 * u + 0.7 * u**3) * np.exp(-dist / (0.2 + 0.6 * u**2))
+    below = np.clip((yy - frame.horizon_row()) / max(h - frame.horizon_row(), 1.0), 0.0, 1.0)
+    spread = (0.08 + 0.35 * u) * w  # the glint widens and reaches nearer the car with severity
+    reach = 2.5 * (1.0 - u) + 0.3
+    glint = (GLARE_GLINT_AT_10 * min(1.0, 1.0 * u + 1.5 * u * u) * np.exp(-0.5 * ((xx - sun_u) / spread) ** 2)
+             * np.exp(-reach * below) * np.clip(below / 0.08, 0.0, 1.0)
+             * cv2.GaussianBlur(frame.road_region().astype(np.float32), (0, 0), 0.01 * w + 0.5))
+    add = np.clip(np.maximum(disc, u * bloom) + veil + glint, 0.0, 1.0)[..., None]
+    colour = np.array([1.0, 0.97, 0.9], np.float32)  # warm sunlight
+    return 1.0 - (1.0 - np.clip(img, 0.0, 1.0)) * (1.0 - add * colour)
+
+
 def illumination(frame: Frame, severity: float, rng: np.random.Generator, *, mode: str | None = None) -> Frame:
     """Illumination effects: ``mode`` "over_exposure" (strong sun: gain, clipping, sun flare),
     "shadows" (hard-edged tree/building shadows over the road, brighter sunlit parts) or
@@ -148,18 +182,13 @@ def illumination(frame: Frame, severity: float, rng: np.random.Generator, *, mod
         big = smooth_noise(rng, (h, w), 0.18 * w)
         leaves = smooth_noise(rng, (h, w), 0.03 * w)
         field = 0.65 * big + 0.35 * leaves
-    sun_u, sun_v = rng.uniform(0.15, 0.85) * w, rng.uniform(-0.1, 0.25) * h
+    sun_u, sun_height = rng.uniform(0.15, 0.85) * w, rng.uniform(0.05, 0.6)
     if s == 0:
         return frame.with_image(frame.image.copy(), illumination_mode=mode)
     u = unit(s)
     img = to_float(frame.image)
     if mode == "over_exposure":
-        img = img * (1.0 + 1.6 * u + 1.0 * u**3)
-        yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
-        dist = np.hypot(xx - sun_u, yy - sun_v) / w
-        flare = np.exp(-dist / (0.15 + 0.35 * u))[..., None]
-        img = img + 0.6 * u * (0.25 + 0.75 * flare)
-        img = 1.0 - (1.0 - np.clip(img, 0, 1)) * (1.0 - 0.5 * u * flare)
+        img = _sun_glare(frame, img, u, sun_u, frame.horizon_row() * (1.0 - sun_height))
     elif mode == "shadows":
         coverage = 0.15 + 0.7 * u
         ground = np.zeros((h, w), bool)
