@@ -5,16 +5,19 @@ method references are to ``docs/method.md`` by section heading:
 
 1. ``table1``       the confidence math on the paper's Table 1 examples ("GCS and DPCS")
 2. ``data``         training set: synthetic images of the balanced mix plus degraded copies of the
-                    real *training* photos (``fixtures/real_images/split.json``); held-out set:
+                    real *training* photos (``fixtures/real_images/split.json``) and the training
+                    clip's CULane frames; held-out set:
                     synthetic images with another seed ("Synthetic data")
-3. ``train``        the tiny scorer with ``recipes/tiny_cpu.yaml`` in two stages: tower + projector
-                    pretrained on the factor labels (``train/pretrain/``), then the prompt
-                    fine-tuning ("Training on a CPU")
+3. ``train``        the tiny scorer with ``recipes/tiny_cpu.yaml``: the frozen pretrained tower's
+                    tokens computed once, the projector trained on the factor labels
+                    (``train/pretrain/``), then the prompt fine-tuning ("Training on a CPU")
 4. ``export``       a self-contained, parity-checked model directory
 5. ``score``        the held-out set scored by the exported model, also with the paper's raw C_L
                     ("Answer scoring from logits", "Lane clarity C_L and S_L")
 6. ``real_photos``  the held-out real photos of the fixed split and degraded copies of them:
                     how often a clear photo's S_L / E[S] ranks above a degraded one's
+   ``culane``       real CULane frames of held-out clips: lane questions against CULane's lines, and
+                    day vs night AUROC of the illumination / visibility / DPCS scores
 7. ``alignment``    the alignment report on the held-out set (oracle labels for humans) and the
                     per-factor table, beside generic image measures of the same images and of the
                     real-photo stage's photos ("Evaluation")
@@ -35,6 +38,7 @@ from typing import TextIO
 
 from ..config import to_dict
 from .config import DemoConfig
+from .culane_stage import stage_culane
 from .deploy_stage import stage_deploy
 from .fusion_stage import stage_fusion
 from .readme import stage_readme
@@ -93,6 +97,10 @@ def build_stages(command: str = DEFAULT_COMMAND) -> list[Stage]:
               ("scores/real.jsonl", "scores/real_degraded.jsonl", "real_photos/report.json", "real_photos/report.md",
                "real_photos/photos.png", "real_photos/examples.png"),
               depends=("export",), sections=("score", "real")),
+        Stage("culane", "lane questions and day-vs-night AUROC on held-out CULane frames", stage_culane,
+              ("culane/lane_questions/lane_questions.json", "culane/lane_questions/lane_questions.md",
+               "culane/day_night/categorical.json", "culane/day_night/categorical.md"),
+              depends=("export",), sections=("real",)),
         Stage("alignment", "alignment report and per-factor table on the held-out set, oracle labels for humans "
               "(docs/method.md, Evaluation)", stage_alignment,
               ("alignment/report.json", "alignment/oracle_dpcs.json", "alignment/factor_table.json",

@@ -193,11 +193,15 @@ def _targets_lines(table: dict, route: str) -> list[str]:
 
 
 def _factor_rows(table: dict) -> list[str]:
-    lines = ["| factor | n | SRCC [95% CI] | MAE of E[S] | MAE of the median answer | learned |",
-             "|---|---|---|---|---|---|"]
+    probe = any("probe" in e for e in table["factors"].values())
+    lines = ["| factor | n | SRCC [95% CI] | MAE of E[S] | MAE of the median answer | learned |"
+             + (" linear probe SRCC | at or above the probe |" if probe else ""),
+             "|---|---|---|---|---|---|" + ("---|---|" if probe else "")]
     for k, e in table["factors"].items():
+        p = e.get("probe")
+        tail = (f" {_f(p['srcc'])} | {_met(e.get('at_or_above_probe'))} |" if p else " - | - |") if probe else ""
         lines.append(f"| {k} | {e['n']} | {_f(e['srcc'])}{_ci(e['srcc_ci'])} | {_f(e['mae'], 2)} | "
-                     f"{_f(e['mae_median'], 2)} | {'yes' if e['mae'] < e['mae_median'] else 'no'} |")
+                     f"{_f(e['mae_median'], 2)} | {'yes' if e['mae'] < e['mae_median'] else 'no'} |" + tail)
     return lines
 
 
@@ -222,7 +226,9 @@ def _factor_table_lines(table: dict, route: str, s_l_from_c_l: bool = True) -> l
             "", f"On the {table['n_images']} held-out images ([alignment/factor_table.md](alignment/factor_table.md)). "
             "E[S] is the expected answer of a factor's prompt (before VACW) against its label; a factor is "
             "*learned* when its MAE is below that of always answering the median label, which a model that "
-            "ignores the image reaches.", "", *_factor_rows(table), "",
+            "ignores the image reaches. The linear probe is a ridge regression on the training images' pooled "
+            "tower features (`train/final/linear_probe.safetensors`): what the frozen tower alone makes readable, "
+            "the bar the prompts and the LLM should reach.", "", *_factor_rows(table), "",
             "S_L = round(10 C_L) against the visibility label, per C_L route (docs/method.md, \"Lane clarity C_L "
             "and S_L\"):", "", *_s_l_rows(table, route, s_l_from_c_l), "", *dpcs, *_targets_lines(table, route)]
 
@@ -380,6 +386,20 @@ def _fusion_section(fu: dict) -> list[str]:
     return lines
 
 
+def _culane_section(c: dict) -> list[str]:
+    h = c["lane_questions"]["headline"]
+    auroc = ", ".join(f"{k} {_f(v)}" for k, v in c["day_night"].items())
+    return ["## Real CULane frames of held-out clips", "",
+            f"{c['n_heldout']} real CULane frames (one day clip and the night clip, never in training; the "
+            "recorder's clock cropped off; `fixtures/real_images/culane_clips/`), their lanes from CULane's own "
+            f"`.lines.txt`. Line count answered right in {_pct(h['accuracy'])} of frames, against "
+            f"{_pct(h['majority_accuracy'])} for always giving the most common count "
+            f"({_met(h['accuracy'] > h['majority_accuracy'])}). Day against night, AUROC: {auroc} (the night clip "
+            "was filmed from another mount, so part of the difference is the camera). Reports: "
+            "[culane/lane_questions/lane_questions.md](culane/lane_questions/lane_questions.md), "
+            "[culane/day_night/categorical.md](culane/day_night/categorical.md).", ""]
+
+
 # ----------------------------------------------------------------------------- the documents
 def demo_readme(ctx: StageContext, command: str, stage_names: list[str]) -> str:
     res = ctx.results
@@ -394,6 +414,8 @@ def demo_readme(ctx: StageContext, command: str, stage_names: list[str]) -> str:
                                     res.get("export"))
     if "real_photos" in res:
         lines += _real_section(res["real_photos"], bool(res.get("data", {}).get("train", {}).get("n_real")))
+    if "culane" in res:
+        lines += _culane_section(res["culane"])
     if "fusion" in res:
         lines += _fusion_section(res["fusion"])
     if "deploy" in res:

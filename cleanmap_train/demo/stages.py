@@ -117,6 +117,7 @@ def stage_data(ctx: StageContext) -> dict:
     """Render the training set (plus degraded real training photos) and the held-out set."""
     from ..data.labels import histogram_table, label_confidences
     from ..data.synth import generate_dataset
+    from .culane_stage import culane_training_rows
 
     d = ctx.config.data
     size = recipe_image_size(ctx.config)
@@ -140,6 +141,10 @@ def stage_data(ctx: StageContext) -> dict:
                         f"{', '.join(REAL_UNANNOTATED)} not annotated)", "", "```", histogram_table(real), "```", ""]
                 ds = datasets.concatenate_datasets([ds, real.cast(ds.features)])
                 entry["n_real"] = len(real)
+            culane = culane_training_rows(size)  # the training clip's real CULane frames (lanes, day)
+            ds = datasets.concatenate_datasets([ds, culane.cast(ds.features)])
+            entry["n_culane"] = len(culane)
+            ctx.say(f"added {len(culane)} real CULane frames of the training clip")
         target = ctx.path(rel)
         shutil.rmtree(target, ignore_errors=True)
         ds.save_to_disk(str(target))

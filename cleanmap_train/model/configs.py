@@ -42,6 +42,9 @@ class VisionConfig:
         feature_index: which feature map the tokens are read from: ``None`` is ``forward_features``
             (a ViT's tokens, a conv net's last map); an integer is that entry of timm's
             ``forward_intermediates`` (a conv net's earlier stage: finer maps, thinner channels).
+        input_mean, input_std: per-channel normalisation of the input (after /255); ``None`` keeps the
+            tower's timm data config (e.g. ImageNet's). Set them when the weights were trained
+            another way (``eval/tower_normalisation.py`` measures it from the batch norms).
         token_grid: average-pool a conv feature map to ``token_grid x token_grid`` before it is
             flattened (``None``: every position is a token).
         drop_keys: key prefixes (timm's names) removed from the pretrained state dict before the
@@ -70,6 +73,8 @@ class VisionConfig:
     weights_format: str = "timm"
     feature_index: int | None = None
     token_grid: int | None = None
+    input_mean: list[float] | None = None
+    input_std: list[float] | None = None
     drop_keys: list[str] = field(default_factory=list)
     frozen: bool = True
     ln_vision_eps: float | None = None
@@ -85,6 +90,10 @@ class VisionConfig:
             raise ValueError(f"vision.merge_tokens must be >= 1, got {self.merge_tokens}")
         if self.pretrained_path and self.pretrained_package:
             raise ValueError("give vision.pretrained_path or vision.pretrained_package, not both")
+        if (self.input_mean is None) != (self.input_std is None) or any(
+                v is not None and (len(v) != 3 or (v is self.input_std and min(v) <= 0))
+                for v in (self.input_mean, self.input_std)):
+            raise ValueError("vision.input_mean and vision.input_std go together: three values each, std > 0")
         if self.token_grid is not None and self.token_grid < 1:
             raise ValueError(f"vision.token_grid must be >= 1 or null, got {self.token_grid}")
         if self.ln_vision_eps is not None and not self.ln_vision_eps > 0:

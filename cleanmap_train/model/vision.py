@@ -174,6 +174,8 @@ class ImageTransform:
     def __init__(self, tower: nn.Module, cfg: VisionConfig):
         data_cfg = timm.data.resolve_model_data_config(tower)
         data_cfg.update(input_size=(3, cfg.image_size, cfg.image_size), crop_pct=1.0, crop_mode=cfg.crop_mode)
+        if cfg.input_mean is not None:  # the weights' own normalisation, where timm's config is not it
+            data_cfg.update(mean=tuple(cfg.input_mean), std=tuple(cfg.input_std))
         self.data_config = data_cfg
         self.transform = timm.data.create_transform(**data_cfg, is_training=False)
 
