@@ -168,7 +168,8 @@ def _sun_glare(frame: Frame, img: np.ndarray, u: float, sun_u: float, sun_v: flo
 
 
 def illumination(frame: Frame, severity: float, rng: np.random.Generator, *, mode: str | None = None) -> Frame:
-    """Illumination effects: ``mode`` "over_exposure" (strong sun: gain, clipping, sun flare),
+    """Illumination effects: ``mode`` "over_exposure" (a low sun ahead: bloom, veil, road glint, exposure
+    gain with a soft shoulder; :func:`_sun_glare`),
     "shadows" (hard-edged tree/building shadows over the road, brighter sunlit parts) or
     "darkness" (under-exposure towards an absolute level, see ``DARKNESS_REFERENCE``).
     ``mode=None`` picks one at random.
