@@ -51,7 +51,7 @@ def test_split_is_disjoint_complete_and_stable():
     # questions' fixture, the ACDC frames the operators' real references: not part of the daytime split)
     listed = Counter(train + held)
     on_disk = [p.relative_to(REAL).as_posix() for p in sorted(REAL.glob("*/**/*.jpg"))
-               if not p.relative_to(REAL).as_posix().startswith(("culane_night_clip/", "acdc_conditions/"))]
+               if not p.relative_to(REAL).as_posix().startswith(("culane_night_clip/", "acdc_conditions/", "culane_clips/"))]
     assert sorted(listed) == sorted(on_disk) and set(listed.values()) == {1}
     # whole survey segments are held out: no held-out photo has a neighbour frame in training
     held_segments = {segment(i) for i in held if i.startswith("cracks")}
