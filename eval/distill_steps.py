@@ -14,6 +14,12 @@ same images (:func:`cleanmap_train.evaluation.agreement.student_agreement`): DPC
 per factor, the share of images whose S_L equals the teacher's. ``--speed`` also exports ONNX
 float32 and static int8 and times them on one thread (ms/image at batch 1, images/s at batch 32)
 beside the teacher. Prints one table and writes the JSON.
+
+``--eval-every N`` is the cheap form: one run per ``--grid`` combination, of the longest
+``--steps``, whose held-out evaluation (the training loop's, on the recipe's held-out split of
+``--data``: the same agreement metrics) runs every N steps; the curve is of one schedule (the
+learning rate at step k is not that of a run of k steps), so it shows where agreement stops
+improving, not what a shorter run would reach.
 """
 
 from __future__ import annotations
@@ -58,6 +64,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--set", action="append", default=[], help="KEY=VALUE recipe override for every run")
     p.add_argument("--recipe", type=Path, default=RECIPE)
     p.add_argument("--max-heldout", type=int, default=400)
+    p.add_argument("--eval-every", type=int, default=None,
+                   help="one run of the longest --steps, evaluated every N steps (the training loop's held-out split)")
     p.add_argument("--speed", action="store_true", help="export ONNX float32 + int8 and time them on one thread")
     p.add_argument("--timing-images", type=int, default=64)
     p.add_argument("--work", type=Path, default=None, help="where the runs go (default: a temporary directory)")
@@ -92,15 +100,16 @@ def main(argv: list[str] | None = None) -> int:
     del teacher
     grid = parse_grid(args.grid)
     combos = list(itertools.product(*(v for _, v in grid))) or [()]
+    lengths = [max(args.steps)] if args.eval_every else args.steps
     for combo in combos:
-        for steps in args.steps:
+        for steps in lengths:
             setting = {k: v for (k, _), v in zip(grid, combo, strict=True)}
             name = "_".join([f"s{steps}", *(f"{k.split('.')[-1]}{v}" for k, v in setting.items())])
             out = work / name
             t = time.perf_counter()
             rc = cleanmap(["train", "--config", str(args.recipe), "--data", str(args.data), "--output-dir", str(out),
                            "--max-steps", str(steps), f"distill.teacher={args.teacher}", f"distill.cache_dir={cache}",
-                           "run.progress_bar=false", "run.save_steps=null", f"run.eval_steps={steps}",
+                           "run.progress_bar=false", "run.save_steps=null", f"run.eval_steps={args.eval_every or steps}",
                            "run.cpu_threads=1", "tracking.report_to=[]", *args.set,
                            *(f"{k}={v}" for k, v in setting.items())])
             seconds = time.perf_counter() - t
@@ -110,6 +119,10 @@ def main(argv: list[str] | None = None) -> int:
             rows = student.score_images(images)
             run = {"name": name, "steps": steps, **setting, "train_seconds": round(seconds, 1),
                    "agreement": student_agreement(teacher_rows, rows, keys)}
+            if args.eval_every:
+                lines = [json.loads(x) for x in (out / "metrics.jsonl").read_text().splitlines() if x.strip()]
+                run["curve"] = [{k: v for k, v in m.items() if k == "step" or k.startswith("eval_")}
+                                for m in lines if "eval_dpcs_srcc" in m or "eval_s_l_equal" in m]
             if args.speed:
                 for form, q in (("onnx", None), ("onnx_int8", "int8")):
                     export_checkpoint(out / "final", out / form, format="onnx", quantize=q, overwrite=True)
@@ -149,6 +162,11 @@ def table(results: dict) -> str:
                       f"{q['ms_per_image_batch1']:.2f}", f"{q['images_per_second_batch32']:.0f}",
                       f"{q['images_per_second_batch32'] / results['teacher_speed']['images_per_second_batch32']:.1f}"]
         lines.append("| " + " | ".join(cells) + " |")
+    for r in results["runs"]:
+        for m in r.get("curve", []):
+            lines.append(f"  {r['name']} step {m['step']}: DPCS SRCC {_f(m.get('eval_dpcs_srcc'))}, min E[S] SRCC "
+                         f"{_f(m.get('eval_min_factor_srcc'))}, S_L equal {_f(m.get('eval_s_l_equal'))} "
+                         "(training loop's held-out split)")
     if speed:
         t = results["teacher_speed"]
         lines.append(f"teacher: {t['ms_per_image_batch1']:.2f} ms/image at batch 1, "

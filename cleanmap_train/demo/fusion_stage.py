@@ -125,6 +125,7 @@ def stage_fusion(ctx: StageContext) -> dict:
     return summary
 
 
+INSIDE = {True: "yes", False: "no", None: "-"}
 STUDENT_FORMS = {"student ONNX float32": "onnx", "student ONNX int8": "onnx_int8"}
 
 
@@ -181,5 +182,5 @@ def stage_fusion_student(ctx: StageContext) -> dict:
         v = rep["sources"][name]["versus_reference"]
         ctx.say(f"{name}: seq1 pick equal in {v['seq1']['pick_equal']:.0%} of link areas, seq3 overlap "
                 f"{v['seq3']['pick_overlap']:.0%}; AME inside the teacher's interval: "
-                + ", ".join(f"{p} {'yes' if x['ame_inside_reference_interval'] else 'no'}" for p, x in v.items()))
+                + ", ".join(f"{p} {INSIDE[x['ame_inside_reference_interval']]}" for p, x in v.items()))
     return rep

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import FIXTURE_MAP
 
 from cleanmap_train.fusion.compare_sources import compare_sources, comparison_markdown, selection_agreement
 from cleanmap_train.fusion.reproduce import ReproduceConfig
@@ -29,9 +28,9 @@ def test_selection_agreement_counts_sets():
 
 
 @pytest.fixture(scope="module")
-def compared():
+def compared(osm_path):
     config = ReproduceConfig(policies=("seq1", "seq3"), bootstrap_resamples=200)
-    return compare_sources(FIXTURE_MAP, {"teacher": QualityConfidence(), "same": QualityConfidence(),
+    return compare_sources(osm_path, {"teacher": QualityConfidence(), "same": QualityConfidence(),
                                          "inverted": QualityConfidence(inverted=True)},
                            seeds=(0, 1), n_link_areas=2, maps_per_area=5, images_per_map=2, config=config)
 
