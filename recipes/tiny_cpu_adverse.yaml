@@ -6,7 +6,8 @@
 # the data are the generator's adverse mix (night, dusk, rain, snow, fog and sandstorm most
 # often), and every factor prompt is trained, so the scorer can use the paper's night and
 # bad_weather context subsets (docs/method.md, "Factor context subsets").
-# Measured: see README.md, "Results of one demo run" (the adverse recipe's per-factor table).
+# Measured: docs/results.md, "Results of the demo of commit d9e5fd8 (random tower)", the adverse
+# recipe's per-factor paragraph.
 # Synthetic results, not the paper's.
 
 model:                             # which architecture, how it starts, what trains

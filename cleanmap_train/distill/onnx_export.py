@@ -22,7 +22,7 @@ int8 file. The heads (the pooled features' Gemm layers) stay in float32: quantis
 as fast and moved the DPCS ranking (SRCC 0.980 against float32 instead of 0.997 on 64 held-out
 images). Dynamic quantisation (int8 weights, activation scales computed per batch at run
 time) is not offered: on a convolutional student it ran 20x slower than float32 on a 2-core
-Xeon (README, "Deployment exports").
+Xeon (docs/deployment.md, "Deployment exports").
 """
 
 from __future__ import annotations

@@ -51,7 +51,7 @@ class Family:
 
 
 _QWEN = Family(flat_patches=True, mrope=True, mm_token_types=True, vision_modules=("visual",))
-#: The families tested here (tiny random configs; see README "Using another vision-language model").
+#: The families tested here (tiny random configs; see docs/vlms.md).
 FAMILIES: dict[str, Family] = {
     "qwen2_vl": _QWEN,
     "qwen2_5_vl": _QWEN,

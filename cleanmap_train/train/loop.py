@@ -8,7 +8,7 @@ and their loader, AdamW with a warmup + cosine schedule over all steps, then run
 ``CleanMapModel.save_pretrained`` directory that ``cleanmap score --model`` opens.
 With ``run.processes`` other than 1 on a CPU machine, ``train`` starts that many processes for
 itself (:mod:`.processes`) and each step's batch is split over them; the result is the one
-process's (README, "Several processes and machines"; docs/architecture.md, "train").
+process's (docs/training.md, "Several processes and machines"; docs/architecture.md, "train").
 A recipe of another training kind (e.g. ``kind: distill``, a student) gets its model, datasets
 and held-out evaluation from that kind's ``build_parts`` in the registry (:mod:`.kinds`); the
 loop itself is the same.

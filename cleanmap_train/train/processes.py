@@ -12,7 +12,7 @@ process would take) and DDP averages their gradients over gloo, with the loss no
 answer tokens of the whole batch, so a step is the one-process step up to the order of float
 additions. The tower-pretraining stage runs on the main process with N threads while the others
 wait (its batch norm needs the whole batch). Same results as one process, except that each
-process draws its own LoRA-dropout masks (README, "Several processes and machines").
+process draws its own LoRA-dropout masks (docs/training.md, "Several processes and machines").
 
 The caller (``cleanmap train``) holds the output's lock; the processes take none.
 """

@@ -1,4 +1,4 @@
-"""One of the processes that a training run started for itself (``run.processes``; README,
+"""One of the processes that a training run started for itself (``run.processes``; docs/training.md,
 "Several processes and machines").
 
 :func:`cleanmap_train.train.processes.train_in_processes` runs ``python -m
