@@ -91,10 +91,10 @@ def is_checked_path(word: str, top_level: set[str]) -> bool:
     if not re.fullmatch(r"[\w.\-/*?+@ü]+", word):
         return False
     parts = [p for p in word.split("/") if p]
-    if not parts or parts[0] not in top_level or parts[0] in ("runs",):
+    if not parts or parts[0] not in top_level:
         return False
-    if len(parts) == 1 and "/" not in word and "." not in parts[0]:
-        return False  # a bare folder word like "recipes" in prose-like code
+    if "/" not in word and "." not in word:
+        return False  # a folder named without a slash ("recipes") is a word, not a path
     if any(_PLACEHOLDER.match(p) and p not in REAL_CAPITALS for p in parts):
         return False
     return True
