@@ -12,7 +12,7 @@
 # earlier random-init student (its architecture file stays):
 #   cleanmap train --config recipes/distill_student.yaml ... model.architecture=student_resnet10t_half \
 #     model.init=random optim.lr=2.0e-3
-# Measured choices (input side, clarity_logit_weight, steps): docs/deployment_student.md.
+# Measured choices (input side, clarity_logit_weight, steps): docs/deployment.md, "The distilled student".
 #
 # Why a vision-only student: the teacher scores each image with a tower pass, a prefix pass and a
 # packed LLM pass over every prompt, and needs a tokenizer; what deployment needs from it is only the
