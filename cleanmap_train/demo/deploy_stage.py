@@ -38,7 +38,8 @@ def distill_recipe(ctx: StageContext):
     """The distillation recipe of the stage: the YAML, the stage's sizes, then ``deploy.overrides``.
 
     The student's input side is its architecture's (chosen by measured agreement and speed, see
-    docs/deployment.md, "The distilled student"), not the teacher's: the images are resized by its own transform."""
+    docs/deployment.md, "The distilled student"), not the teacher's: the images are resized by its own
+    transform."""
     from ..train import load_recipe
     from .stages import MODEL_DIR, TRAIN_DIR
 
