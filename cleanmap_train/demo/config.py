@@ -170,9 +170,9 @@ class DeploySettings:
 
     enabled: bool = True                 # false: no student (the stage writes a report saying so)
     recipe: str = "recipes/distill_student.yaml"  # the distillation recipe; the demo sets teacher, data and sizes
-    steps: int = 150                     # distillation steps (about 0.5 s each at 128 px on one core)
+    steps: int = 50                      # distillation steps (agreement flattens early: docs/deployment.md)
     batch_size: int = 32                 # training images per step
-    max_train_rows: int = 1200           # training images the teacher scores once into its cache (about 20 s)
+    max_train_rows: int = 800            # training images the teacher scores once into its cache
     overrides: list[str] = field(default_factory=list)  # dotted recipe overrides, e.g. ["distill.kd_ratio=0.5"]
     quantize: bool = True                # also the static int8 ONNX form (calibrated on the real fixture photos)
     timing_images: int = 64              # held-out images timed at batch 1 and batch 32 (teacher and students)

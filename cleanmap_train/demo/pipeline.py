@@ -26,6 +26,8 @@ method references are to ``docs/method.md`` by section heading:
 9. ``deploy``       a student distilled from the exported model, in ONNX (float32 and static int8),
                     on the held-out set and real photos beside the teacher: agreement, speed, size
                     ("Known differences from the paper")
+    ``fusion_student`` the ONNX student (float32, int8) on the fusion stage's traversals: AME per
+                    policy, and whether it picks the teacher's local maps (seq1, seq3)
 10. ``readme``      ``README.md`` linking every table and figure, ``summary.json``
 """
 
@@ -40,7 +42,7 @@ from ..config import to_dict
 from .config import DemoConfig
 from .culane_stage import stage_culane
 from .deploy_stage import stage_deploy
-from .fusion_stage import stage_fusion
+from .fusion_stage import stage_fusion, stage_fusion_student
 from .readme import stage_readme
 from .real_photos import stage_real_photos
 from .runner import Stage, StageContext, run_stages
@@ -114,6 +116,10 @@ def build_stages(command: str = DEFAULT_COMMAND) -> list[Stage]:
               "beside the teacher (agreement, speed, size)", stage_deploy, ("deploy/report.json", "deploy/report.md"),
               depends=("data", "export", "score", "real_photos"), sections=("deploy", "real", "score"),
               derived=_image_size),
+        Stage("fusion_student", "the deploy stage's ONNX student on the fusion stage's traversals: the maps it "
+              "picks beside the teacher's", stage_fusion_student, ("fusion/student_compare.json",
+                                                                  "fusion/student_compare.md"),
+              depends=("fusion", "deploy"), sections=("fusion", "deploy", "score"), derived=_image_size),
     ]
     names = [s.name for s in stages]
     stages.append(Stage("readme", "write README.md linking every table and figure",

@@ -386,6 +386,23 @@ def _fusion_section(fu: dict) -> list[str]:
     return lines
 
 
+def _fusion_student_lines(rep: dict) -> list[str]:
+    """The student's local-map picks beside the teacher's (``fusion/student_compare.json``)."""
+    lines = ["### The maps the student picks", "",
+             "The deploy stage's ONNX student scores the fusion stage's rendered images; the same policies pick "
+             "local maps from its DPCS ([fusion/student_compare.md](fusion/student_compare.md)):", "",
+             "| student form | seq1 pick equal to the teacher's | seq3 picks overlap | AME inside the teacher's "
+             "interval, every policy |", "|---|---|---|---|"]
+    for name, src in rep.get("sources", {}).items():
+        v = src.get("versus_reference")
+        if not v:
+            continue
+        inside = all(x.get("ame_inside_reference_interval") for x in v.values())
+        lines.append(f"| {name} | {_pct(v['seq1']['pick_equal'])} | {_pct(v['seq3']['pick_overlap'])} | "
+                     f"{'yes' if inside else 'no'} |")
+    return lines + [""]
+
+
 def _culane_section(c: dict) -> list[str]:
     h = c["lane_questions"]["headline"]
     auroc = ", ".join(f"{k} {_f(v)}" for k, v in c["day_night"].items())
@@ -423,6 +440,8 @@ def demo_readme(ctx: StageContext, command: str, stage_names: list[str]) -> str:
 
         lines += ["## Deployment: a distilled student in ONNX", "", *deploy_markdown(res["deploy"]),
                   "", "Details: `deploy/report.json`.", ""]
+    if "fusion_student" in res:
+        lines += _fusion_student_lines(res["fusion_student"])
     lines += ["## Reproduce", "", f"`{command}` (a second run reuses every finished stage; `--force` redoes them). "
               "Settings: `demo_config.yaml` in this folder.", ""]
     return "\n".join(lines)
