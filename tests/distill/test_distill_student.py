@@ -131,8 +131,8 @@ def test_pretrained_lite0_student_loads_its_tower_strictly(tmp_path):
     assert set(tower) == {k for k in want if not k.startswith("classifier.")}
     assert all(torch.equal(tower[k], want[k]) for k in tower)
     assert all(p.requires_grad for p in student.vision_tower.parameters())  # not frozen
-    t = student.image_transform.data_config  # timm's data config of efficientnet_lite0: ImageNet mean/std
-    assert t["mean"] == pytest.approx((0.485, 0.456, 0.406)) and t["std"] == pytest.approx((0.229, 0.224, 0.225))
+    t = student.image_transform.data_config  # the architecture's own normalisation: inputs in [-1, 1]
+    assert t["mean"] == pytest.approx((0.5, 0.5, 0.5)) and t["std"] == pytest.approx((0.5, 0.5, 0.5))
     student.save_pretrained(tmp_path / "s")
     saved = json.loads((tmp_path / "s" / "config.json").read_text())
     assert saved["weights"]["init"] == "pretrained" and "tower_start" not in saved["weights"]
