@@ -23,7 +23,7 @@ data:                              # the dataset and the (row, task) examples dr
   task_repeats:                    # examples per row: factors over half of the fine-tuning's (docs/experiments.md)
     blur_day: 3                    # three draws of each factor prompt ...
     illumination: 3                # ...
-    degradation: 3                 # ...
+    degradation: 6                 # six of wear, the hardest factor to read
     occlusion: 3                   # ...
     visibility: 3                  # ...
     lane_clarity: 2                # two graded lane-clarity draws; one of each lane question
@@ -39,7 +39,7 @@ data:                              # the dataset and the (row, task) examples dr
   feature_cache_dir: null          # null: DATA_DIR/tower_features
 
 pretrain:                          # stage 1: projector + per-factor read-outs on the labels, over the cached tokens
-  steps: 1200                      # optimizer steps (x 32 images, each supervising every factor)
+  steps: 3000                      # optimizer steps (x 32 images, each supervising every factor; seconds over cached tokens)
   batch_size: 32                   # images per step
   lr: 2.0e-3                       # peak AdamW LR (5% warmup, cosine to 0)
   weight_decay: 0.01               # on matrices only

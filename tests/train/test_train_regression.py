@@ -27,8 +27,8 @@ OVERRIDES = ["model.overrides.vision.image_size=64", "run.batch_size=4", "run.ma
              "run.save_steps=null", "tracking.report_to=[]",
              "run.processes=1"]  # one process: the recorded losses draw LoRA dropout from its one stream
 #: the training loss of each of the 4 steps, and the held-out loss at the end
-LOSSES = [6.2871174812316895, 6.281979084014893, 5.502650737762451, 5.777024269104004]
-EVAL_LOSS = 5.580643314204804
+LOSSES = [6.293190956115723, 6.193025588989258, 5.880971908569336, 5.668140411376953]
+EVAL_LOSS = 5.598351909689708
 #: 1 warmup step (5% of 4, rounded up) to the peak 2e-3, then cosine to 0 over the other 3
 LRS = [2e-3, 1.5e-3, 5e-4, 0.0]
 
@@ -43,6 +43,6 @@ def test_tiny_recipe_four_steps_reproduce_the_recorded_losses(tmp_path, dataset_
     assert [r["loss"] for r in log] == pytest.approx(LOSSES, abs=1e-4)
     assert [r["lr"] for r in log] == pytest.approx(LRS, abs=1e-12)
     assert result.eval_metrics["eval_loss"] == pytest.approx(EVAL_LOSS, abs=1e-4)
-    # 38 training rows x (3 draws of each of the 5 clear_day prompts, less null wear/occlusion labels, + 2
+    # 38 training rows x (3 draws of each of the 5 clear_day prompts (6 of wear), less null wear/occlusion labels, + 2
     # lane-clarity draws + the lane questions their annotations answer); 2 held-out rows with one of each
-    assert (result.summary["train_examples"], result.summary["eval_examples"]) == (932, 26)
+    assert (result.summary["train_examples"], result.summary["eval_examples"]) == (1037, 26)
