@@ -224,7 +224,7 @@ def quantized_table(result: dict) -> str:
         ips = " / ".join(f"{p['images_per_second_batch32']:.0f}" for p in per)
         lines.append(f"| {name} | {m['bytes_on_disk'] / 1e6:.2f} | {ms} | {ips} | "
                      f"{m['median_ms_per_image_batch1']:.2f} | {m['median_images_per_second_batch32']:.0f} | "
-                     f"{a['dpcs_srcc']:.4f} | {min(e) if e else float('nan'):.4f} | {a['max_abs_delta_p']:.2e} |")
+                     f"{'-' if a['dpcs_srcc'] is None else format(a['dpcs_srcc'], '.4f')} | {min(e) if e else float('nan'):.4f} | {a['max_abs_delta_p']:.2e} |")
     loads = " / ".join(f"{r['load_average_1min']:.1f}" for r in result["rounds"])
     return "\n".join(lines) + f"\n\nload average (1 min) at the start of each round: {loads}"
 

@@ -71,8 +71,8 @@ if IMAGE_SIZE != 128:
     overrides.append(f"model.overrides.vision.image_size={IMAGE_SIZE}")
 recipe = load_recipe(resolve_path("recipes/tiny_cpu.yaml"), overrides)
 print("architecture:", recipe.model.architecture, "| tasks:", recipe.data.tasks,
-      "| tower pretraining steps:", recipe.pretrain.steps,
-      "| tower frozen in the prompt fine-tuning:", recipe.model.overrides["vision"]["frozen"])
+      "| init:", recipe.model.init, "| first-stage steps:", recipe.pretrain.steps,
+      "| tower tokens cached:", recipe.data.feature_cache)
 t0 = time.perf_counter()
 result = train(recipe)
 print(f"{result.global_step} steps in {time.perf_counter() - t0:.0f} s; held-out monitor:",

@@ -52,10 +52,13 @@ TINY = {
     "alignment": {"bootstrap_resamples": 20},
     "fusion": {"n_link_areas": 1, "maps_per_area": 3, "images_per_map": 2},
     "deploy": {"steps": 2, "batch_size": 8, "max_train_rows": 16, "timing_images": 4,  # tests/test_demo_deploy.py
-               "overrides": ["model.overrides.vision.timm_kwargs.channels=[8,16,32,64]",
+               "overrides": ["model.architecture=student_resnet10t_half", "model.init=random",
+                             "model.overrides.vision.image_size=64",
+                             "model.overrides.vision.timm_kwargs.channels=[8,16,32,64]",
                              "model.overrides.vision.timm_kwargs.stem_width=8"]},
 }
-STAGES = ("table1", "data", "train", "export", "score", "real_photos", "alignment", "fusion", "deploy", "readme")
+STAGES = ("table1", "data", "train", "export", "score", "real_photos", "culane", "alignment", "fusion", "deploy",
+          "fusion_student", "readme")
 
 
 @pytest.fixture(scope="module")
@@ -224,12 +227,13 @@ def test_run_readme_data_and_training_sections(demo_run):
     text = (out / "README.md").read_text()
     t = json.loads((out / "summary.json").read_text())["train"]
     assert "plus degraded copies of the real *training* photos" in text  # what data this is
-    assert ("**Training set** (261 images): 24 synthetic images of the `balanced` mix (seed 0; every factor "
+    assert ("**Training set** (286 images): 24 synthetic images of the `balanced` mix (seed 0; every factor "
             "spread over 0..10) plus 237 degraded copies of the real training photos") in text
+    assert "plus 25 real CULane frames of the training clip" in text
     assert "**Held-out set**: 12 synthetic images of the same mix with seed 1" in text
     p = t["pretrain"]
-    assert ("1. **Tower pretraining** (ours: the paper starts from a pretrained MLLM; `train/pretrain/summary.json`): "
-            "3 optimizer steps of 4 training images") in text
+    assert ("1. **First stage** (ours: the paper starts from a pretrained MLLM; `train/pretrain/summary.json`): "
+            "3 optimizer steps of 4 training images through the tower's cached tokens") in text
     assert (f"loss {p['first_loss']:.3f} at step 1 -> {p['last_loss']:.3f} at step 3, in "
             f"{p['train_seconds']:.0f} s.") in text
     assert "2. **Prompt fine-tuning**" in text and "2 optimizer steps over" in text

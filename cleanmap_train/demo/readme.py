@@ -102,7 +102,11 @@ def _data_section(d: dict, real_mix: str) -> list[str]:
             f"`fixtures/real_images/split.json`, degraded with the data package's operators, mix `{real_mix}`; "
             "their own lane wear and vehicles are not annotated, so their `occlusion` and `degradation` labels "
             "are null and those prompts learn from the synthetic images only)" if n_real else "")
-    total = tr["n"] + (n_real or 0)
+    n_culane = tr.get("n_culane")
+    if n_culane:
+        real += (f" plus {n_culane} real CULane frames of the training clip (`fixtures/real_images/culane_clips/`, "
+                 "their lanes from CULane's own `.lines.txt`; visibility, wear and vehicles null)")
+    total = tr["n"] + (n_real or 0) + (n_culane or 0)
     return ["## 2. Data (docs/method.md, \"Synthetic data\")", "",
             f"**Training set** ({total} images): {tr['n']} synthetic images of the `{d['mix']}` mix "
             f"(seed {tr['seed']}{'; every factor spread over 0..10' if d['mix'] == 'balanced' else ''}){real}. "
@@ -114,11 +118,13 @@ def _data_section(d: dict, real_mix: str) -> list[str]:
 
 def _pretrain_line(p: dict | None) -> str:
     if not p:
-        return "The recipe has no tower-pretraining stage (`pretrain.steps: 0`): one stage only."
+        return "The recipe has no first stage (`pretrain.steps: 0`): one stage only."
     loaded = " (loaded from an earlier start of this run; the time is that start's)" if p.get("loaded") else ""
-    return (f"1. **Tower pretraining** (ours: the paper starts from a pretrained MLLM; "
+    what = ("the tower's cached tokens through token merge and projector (the pretrained tower frozen)"
+            if p.get("from_feature_cache") else "tower, token merge and projector")
+    return (f"1. **First stage** (ours: the paper starts from a pretrained MLLM; "
             f"`train/pretrain/summary.json`): {p['steps']} optimizer steps of {p['batch_size']} training images "
-            "through tower, token merge and projector, one linear read-out per factor trained with cross-entropy "
+            f"through {what}, one linear read-out per factor trained with cross-entropy "
             f"against the labels; loss {_f(p['first_loss'])} at step {p['first_step']} -> {_f(p['last_loss'])} at "
             f"step {p['steps']}, in {_f(p['train_seconds'], 0)} s{loaded}.")
 

@@ -199,7 +199,7 @@ def stage_train(ctx: StageContext) -> dict:
         losses = p.get("losses") or [{}]
         return {"steps": p["steps"], "batch_size": p.get("batch_size"), "train_seconds": p.get("train_seconds"),
                 "first_step": losses[0].get("step"), "first_loss": losses[0].get("loss"),
-                "last_loss": losses[-1].get("loss"),
+                "last_loss": losses[-1].get("loss"), "from_feature_cache": bool(p.get("from_feature_cache")),
                 "loaded": bool(p.get("loaded", result.summary.get("pretrain", {}).get("loaded", False)))}
 
     out_summary = {"steps": result.global_step, "seconds": round(seconds, 1), "resumed": bool(resume),

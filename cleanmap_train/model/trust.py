@@ -99,7 +99,10 @@ def check_transformers_config(path: Path) -> None:
     model_type = data.get("model_type") if isinstance(data, dict) else None
     if not isinstance(model_type, str):
         return
-    from transformers import CONFIG_MAPPING
+    try:
+        from transformers import CONFIG_MAPPING
+    except ImportError:  # a runtime without transformers (the ONNX student) reads no transformers config
+        return
 
     if model_type not in CONFIG_MAPPING:
         return

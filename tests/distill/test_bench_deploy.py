@@ -65,7 +65,8 @@ def test_quantized_forms_compared_in_one_process(distill_run, synth_dir, tmp_pat
     out = bench.compare_quantized(forms, images, repeats=2, threads=1)
     assert len(out["rounds"]) == 2 and all(r["load_average_1min"] >= 0 for r in out["rounds"])
     ref = out["forms"]["float32"]
-    assert ref["agreement_vs_float32"]["max_abs_delta_p"] == 0.0 and ref["agreement_vs_float32"]["dpcs_srcc"] == 1.0
+    a = ref["agreement_vs_float32"]  # float32 against itself (its DPCS may be one value on 6 images: no SRCC)
+    assert a["max_abs_delta_p"] == 0.0 and a["dpcs_mae"] == 0.0 and a["factor_exact"] == 1.0
     assert out["forms"]["int8 static"]["bytes_on_disk"] < ref["bytes_on_disk"]
     assert 0.0 < out["forms"]["int8 static"]["agreement_vs_float32"]["max_abs_delta_p"] < 0.2
     assert "| int8 static |" in bench.quantized_table(out)

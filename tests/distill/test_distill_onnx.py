@@ -38,7 +38,7 @@ def test_numpy_transform_matches_the_timm_transform(crop_mode):
     cfg = {k: list(v) if isinstance(v, tuple) else v for k, v in student.image_transform.data_config.items()}
     transform = NumpyImageTransform(cfg)
     photos = real_photos()
-    assert len(photos) == 9 and len({im.size for _, im in photos}) == 3  # 2 per source (1 in culane_sample), three image sizes
+    assert len(photos) == 13 and len({im.size for _, im in photos}) == 5  # 2 per source (1 in culane_sample), five image sizes
     for _, im in photos:
         np.testing.assert_allclose(transform(im), student.image_transform(im).numpy(), atol=2e-6, rtol=0)
 
@@ -48,7 +48,7 @@ def test_onnx_export_parity_opset_and_dynamic_batch(onnx_export, distill_run):
     assert info["format"] == "onnx" and info["onnx"]["opset"] == 17 and info["weights"] == ["model.onnx"]
     par = info["parity"]
     assert par["passed"] and par["max_abs_delta_p"] <= 1e-4 and par["max_abs_delta_c_l"] <= 1e-4
-    assert "9 real photos" in par["probe"] and str(REAL_IMAGES) in par["probe"]
+    assert "13 real photos" in par["probe"] and str(REAL_IMAGES) in par["probe"]
     graph = onnx.load(str(onnx_export / "model.onnx")).graph
     assert graph.input[0].type.tensor_type.shape.dim[0].dim_param == "batch"
     assert [d.dim_value for d in graph.input[0].type.tensor_type.shape.dim[1:]] == [3, 64, 64]

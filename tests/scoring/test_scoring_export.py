@@ -67,7 +67,7 @@ class ConstantScorer:
         return {"visibility": np.tile(self.p, (n, 1))}, np.full(n, 0.5)
 
 
-def test_parity_failure_leaves_nothing(tmp_path, capsys):
+def test_parity_failure_leaves_nothing(tmp_path, capsys, monkeypatch):
     from cleanmap_train.scoring import register_scorer
 
     register_scorer("test_constant", lambda d, cfg, device: ConstantScorer(d, cfg), replace=True)
@@ -79,8 +79,23 @@ def test_parity_failure_leaves_nothing(tmp_path, capsys):
     ok = export_checkpoint(src, tmp_path / "ok", scoring_config=ScoringConfig(factors_set=("visibility",)))
     assert ok["parity"]["passed"] and ok["parity"]["max_abs_delta_p"] == 0.0
     out = tmp_path / "never"
-    assert main(["export", "--checkpoint", str(src), "--out", str(out), "--tolerance", "-1"]) == 1
-    assert "parity check failed" in capsys.readouterr().err  # no export can pass a negative tolerance
+    assert main(["export", "--checkpoint", str(src), "--out", str(out), "--tolerance", "-1"]) == 2
+    assert "tolerance must be >= 0" in capsys.readouterr().err  # refused before any work
+    # the copy that was written scores differently from its source: the parity check fails
+    (src / "p.json").write_text(json.dumps([0.5] + [0.05] * 10))
+    from cleanmap_train.scoring import export as export_module
+
+    reference = export_module._probe_distributions
+    calls = []
+
+    def drifting(scorer, images):
+        probs, c_l = reference(scorer, images)
+        calls.append(1)
+        return ({k: v + 0.01 * (len(calls) > 1) for k, v in probs.items()}, c_l)
+
+    monkeypatch.setattr(export_module, "_probe_distributions", drifting)
+    assert main(["export", "--checkpoint", str(src), "--out", str(out), "--tolerance", "1e-4"]) == 1
+    assert "parity check failed" in capsys.readouterr().err
     assert not out.exists() and not list(tmp_path.glob("*.export-tmp"))
 
 

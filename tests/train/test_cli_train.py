@@ -35,7 +35,7 @@ def test_cleanmap_train_then_accelerate_launch_resume(tmp_path, dataset_dir, cap
     assert sorted(p.name for p in out.glob("checkpoint-*")) == ["checkpoint-1", "checkpoint-2"]
     assert list((out / "logs").rglob("events.out.tfevents.*")), "tensorboard wrote no events"
     assert list(out.rglob("offline-run-*")), "wandb did not write an offline run"
-    assert CleanMapModel.from_pretrained(out / "final").num_image_tokens == 1
+    assert CleanMapModel.from_pretrained(out / "final").num_image_tokens == 4  # a 4x4 token grid, 4 merged
     # the same arguments through accelerate, resuming checkpoint-1 into a new output directory
     out2 = tmp_path / "resumed"
     env = dict(os.environ, WANDB_MODE="offline", HF_HUB_OFFLINE="1", OMP_NUM_THREADS="1")
