@@ -74,7 +74,9 @@ def _data_sentence(res: dict) -> str:
     return (f"**What data this is.** {train}; the held-out images of the alignment report are synthetic, from "
             "another seed; the real-photo report uses only the held-out side of the fixed split of "
             "`fixtures/real_images/split.json`, photos no training run saw; the fusion runs on real Lanelet2 lane geometry (Karlsruhe) with simulated local maps. The "
-            "model is the tiny CPU scorer trained from random weights in this run. **None of these numbers is "
+            "model is the tiny CPU scorer trained in this run (its tower, when the recipe's architecture names an "
+            "installed package, starts from that package's ImageNet weights and stays frozen; its tiny LLM starts "
+            "random). **None of these numbers is "
             "the paper's**; where the paper's are shown they are labelled so.")
 
 
