@@ -400,12 +400,12 @@ def _fusion_student_lines(rep: dict) -> list[str]:
              "The deploy stage's ONNX student scores the fusion stage's rendered images; the same policies pick "
              "local maps from its DPCS ([fusion/student_compare.md](fusion/student_compare.md)):", "",
              "| student form | seq1 pick equal to the teacher's | seq3 picks overlap | AME inside the teacher's "
-             "interval, every policy |", "|---|---|---|---|"]
+             "bootstrap interval, every policy that has one |", "|---|---|---|---|"]
     for name, src in rep.get("sources", {}).items():
         v = src.get("versus_reference")
         if not v:
             continue
-        inside = all(x.get("ame_inside_reference_interval") for x in v.values())
+        inside = all(x.get("ame_inside_reference_interval") is not False for x in v.values())  # None: no interval
         lines.append(f"| {name} | {_pct(v['seq1']['pick_equal'])} | {_pct(v['seq3']['pick_overlap'])} | "
                      f"{'yes' if inside else 'no'} |")
     return lines + [""]
