@@ -28,7 +28,6 @@ occluded lane clear).
 
 from __future__ import annotations
 
-import json
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -42,6 +41,7 @@ from .images import load_image
 from .lane_annotations import annotation_from_line_masks, dump_lanes, parse_lanes
 from .lane_importers import CULANE_SOURCE, line_bands, read_culane_lines
 from .photos import PhotoError
+from .real_split import read_split_json
 from .schema import empty_row
 from .synth import encode_png, rows_to_dataset
 
@@ -171,14 +171,7 @@ def load_culane_split(root: str | Path | None = None) -> CulaneSplit:
     """
     root = Path(root) if root is not None else default_root()
     path = root / SPLIT_FILE
-    if not path.is_file():
-        raise PhotoError(f"{path}: no such split file (the CULane clip fixtures are missing)")
-    try:
-        data = json.loads(path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as e:
-        raise PhotoError(f"{path}: not JSON: {e}") from None
-    if not isinstance(data, dict) or any(not isinstance(data.get(s), list) for s in SIDES):
-        raise PhotoError(f"{path}: expected an object with lists 'train' and 'heldout'")
+    data = read_split_json(path, "the CULane clip fixtures")
     sides = {s: tuple(_frame(root, f"{path}: {s}[{k}]", e) for k, e in enumerate(data[s])) for s in SIDES}
     excluded = tuple(data.get("excluded", []))
     seen: dict[str, str] = {}

@@ -103,6 +103,20 @@ def _entry(root: Path, split_path: Path, side: str, k: int, e) -> RealPhoto:
     return RealPhoto(Path(e["image"]).as_posix(), image, pair)
 
 
+def read_split_json(path: Path, what: str) -> dict:
+    """A split file's object with lists ``train`` and ``heldout``; :class:`~.photos.PhotoError` naming
+    the file when it is missing (``what`` are missing), not JSON, or of another shape."""
+    if not path.is_file():
+        raise PhotoError(f"{path}: no such split file ({what} are missing)")
+    try:
+        data = json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise PhotoError(f"{path}: not JSON: {e}") from None
+    if not isinstance(data, dict) or any(not isinstance(data.get(s), list) for s in SIDES):
+        raise PhotoError(f"{path}: expected an object with lists 'train' and 'heldout'")
+    return data
+
+
 def load_real_split(root: str | Path | None = None) -> RealSplit:
     """Read and check ``root / split.json`` (default root: :data:`DEFAULT_REAL_ROOT`).
 
@@ -111,14 +125,7 @@ def load_real_split(root: str | Path | None = None) -> RealSplit:
     """
     root = Path(root) if root is not None else DEFAULT_REAL_ROOT
     path = root / SPLIT_FILE
-    if not path.is_file():
-        raise PhotoError(f"{path}: no such split file (the real-photo fixtures are missing)")
-    try:
-        data = json.loads(path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as e:
-        raise PhotoError(f"{path}: not JSON: {e}") from None
-    if not isinstance(data, dict) or any(not isinstance(data.get(s), list) for s in SIDES):
-        raise PhotoError(f"{path}: expected an object with lists 'train' and 'heldout'")
+    data = read_split_json(path, "the real-photo fixtures")
     sides = {s: tuple(_entry(root, path, s, k, e) for k, e in enumerate(data[s])) for s in SIDES}
     seen: dict[str, str] = {}
     for side in SIDES:
