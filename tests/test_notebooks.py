@@ -80,7 +80,7 @@ def trained(tmp_path_factory):
 @pytest.mark.slow
 def test_train_and_score_notebook(trained):
     out, text = trained
-    assert "tower pretraining steps: 2" in text
+    assert "first-stage steps: 2 | tower tokens cached: True" in text
     assert "2 steps in" in text and "12 images; DPCS SRCC vs oracle DPCS" in text
     assert (out / "model" / "scoring_config.json").is_file()
     assert len((out / "heldout_scores.jsonl").read_text().splitlines()) == 12
