@@ -169,6 +169,9 @@ class CleanMapModel(nn.Module):
         else:
             self.llm = PeftModel.from_pretrained(llm_base, str(adapter_dir), is_trainable=trainable,
                                                  strict_adapter_check="error")
+        #: True once a training stage has changed the tower's weights (the first stage with
+        #: ``pretrain.train_tower``): its saves then hold the tower instead of naming its source
+        self.tower_trained = False
         self.vision_tower.requires_grad_(trainable and not config.vision.frozen)
         self.projector.requires_grad_(trainable)
         self.train(trainable)
@@ -235,7 +238,7 @@ class CleanMapModel(nn.Module):
         d.mkdir(parents=True, exist_ok=True)
         merged = self.lora_merged
         vision = self.config.vision
-        save_tower = (include_base or merged or self.init == "random" or not vision.frozen
+        save_tower = (include_base or merged or self.init == "random" or not vision.frozen or self.tower_trained
                       or not (vision.pretrained_path or vision.pretrained_package))  # an imported tower: no file to name
         save_base = include_base or merged or self.init in ("random", "pretrained_tower")
         weights = {"vision_tower": VISION_WEIGHTS if save_tower else None,

@@ -225,6 +225,8 @@ def pretrain_tower(model, dataset: datasets.Dataset, tasks: tuple[str, ...], sec
     opt.zero_grad(set_to_none=True)
     for p, g in zip(model.vision_tower.parameters(), tower_grad, strict=True):
         p.requires_grad_(g)
+    if section.train_tower:
+        model.tower_trained = True  # no longer the weights its source file holds: saves must keep them
     model.train(model.training)  # re-applies the frozen tower's eval mode
     return {"steps": section.steps, "batch_size": section.batch_size, "tasks": list(tasks),
             "images": len(pixels), "decode_seconds": round(decode_seconds, 3),
@@ -269,6 +271,7 @@ def load_stage(out: Path, model, section: PretrainSection, seed: int) -> dict | 
         raise ValueError(f"{d}: made with other pretrain settings ({got}); this recipe has {want}. "
                          "Use a new output directory")
     state = load_file(str(d / WEIGHTS_NAME))
+    model.tower_trained = model.tower_trained or section.train_tower
     for prefix, module in (("vision_tower.", model.vision_tower), ("projector.", model.projector)):
         part = {k[len(prefix):]: v for k, v in state.items() if k.startswith(prefix)}
         try:

@@ -130,3 +130,38 @@ def test_recipe_section_is_strict(tmp_path):
     path.write_text("model: {architecture: tiny_conv}\npretrain: {steps: -1}\n")
     with pytest.raises((ConfigError, ValueError), match="pretrain.steps must be >= 0"):
         load_recipe(path)
+
+
+@pytest.mark.parametrize("train_tower", [True, False])
+def test_a_pretrained_tower_the_stage_trains_is_saved_and_a_frozen_one_is_referenced(tmp_path, dataset_dir,
+                                                                                    train_tower):
+    """A tower loaded from its weights file (here a synthetic one) and changed by the first stage must be
+    saved with the model: a directory that named the file would reopen the untrained tower."""
+    from safetensors.torch import save_file
+
+    from cleanmap_train.model import load_architecture
+
+    torch.manual_seed(0)
+    arch = load_architecture("tiny_conv", {"vision": {"image_size": 64, "frozen": True}})
+    weights = tmp_path / "tower.safetensors"
+    save_file(CleanMapModel.from_config(arch).vision_tower.state_dict(), str(weights))
+    arch.vision.pretrained_path = str(weights)
+    model = CleanMapModel.from_config(arch, init="pretrained_tower")
+    ds = datasets.load_from_disk(str(dataset_dir))
+    section = PretrainSection(steps=3, batch_size=4, lr=3e-3, logging_steps=1, train_tower=train_tower)
+    if not train_tower:
+        from cleanmap_train.model.vision import tower_tokens
+
+        x = torch.stack([model.image_transform(ds[i]["image"]) for i in range(len(ds))])
+        with torch.no_grad():
+            features = tower_tokens(model.vision_tower, x, model.config.vision)[:, None]
+        pretrain_tower(model, ds, ("blur_day",), section, seed=1, features=features)
+    else:
+        pretrain_tower(model, ds, ("blur_day",), section, seed=1)
+    assert model.tower_trained is train_tower
+    saved = model.save_pretrained(tmp_path / "m")
+    weights_entry = json.loads((saved / "config.json").read_text())["weights"]
+    assert (weights_entry["vision_tower"] is not None) is train_tower
+    again = CleanMapModel.from_pretrained(saved)
+    for k, v in model.vision_tower.state_dict().items():
+        assert torch.equal(again.vision_tower.state_dict()[k], v), k
