@@ -238,7 +238,7 @@ def stage_score_heldout(ctx: StageContext) -> dict:
     """Score every held-out image with the exported model into ``scores/heldout.jsonl``."""
     from ..scoring import ScoringConfig, score_dataset
     from ..scoring.runner_processes import score_in_processes
-    from ..train.loop import processes_to_start
+    from ..train.launch import processes_to_start
 
     heldout = datasets.load_from_disk(str(ctx.path(HELDOUT_DIR)))
     processes = processes_to_start(load_demo_recipe(ctx.config, ctx.out))

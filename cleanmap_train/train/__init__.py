@@ -6,7 +6,8 @@ Public API: :func:`load_recipe` -> :class:`TrainRecipe`; :func:`train` (recipe, 
 cleanmap_train.train`` take the arguments of ``cleanmap train``.
 """
 
-from .loop import TrainResult, train
+from .launch import train
 from .recipe import TrainRecipe, expand_tasks, load_recipe
+from .result import TrainResult
 
 __all__ = ["TrainResult", "train", "TrainRecipe", "expand_tasks", "load_recipe"]

@@ -1,13 +1,14 @@
 """The accelerate training loop of the scoring MLLM (docs/method.md, "Training recipe of the paper").
 
-``train(recipe)`` sets the seed, builds the model (seed before LoRA), the (row, task) examples
+A run (:func:`.launch.train`, ``cleanmap train``) sets the seed, builds the model (seed before LoRA), the (row, task) examples
 and their loader, AdamW with a warmup + cosine schedule over all steps, then runs an
 ``Accelerator`` loop with gradient accumulation, mixed precision, clipping, logging to
 ``metrics.jsonl`` and the trackers, periodic held-out evaluation, atomic checkpoints and resume
 (same data order, same LR schedule, same RNG). It ends by writing ``OUTPUT_DIR/final/``, a
 ``CleanMapModel.save_pretrained`` directory that ``cleanmap score --model`` opens.
-With ``run.processes`` other than 1 on a CPU machine, ``train`` starts that many processes for
-itself (:mod:`.processes`) and each step's batch is split over them; the result is the one
+With ``run.processes`` other than 1 on a CPU machine, :func:`.launch.train` starts that many
+processes (:mod:`.processes`), each running :func:`train_split_process`, and each step's batch is
+split over them; the result is the one
 process's (docs/training.md, "Several processes and machines"; docs/architecture.md, "train").
 A recipe of another training kind (e.g. ``kind: distill``, a student) gets its model, datasets
 and held-out evaluation from that kind's ``build_parts`` in the registry (:mod:`.kinds`); the
@@ -38,7 +39,7 @@ from accelerate.utils import (
 from tqdm.auto import tqdm
 
 from ..config import save_yaml, to_dict
-from ..distributed import launched_world_size, resolve_processes, uses_cpu
+from ..distributed import uses_cpu
 from ..model import CleanMapModel, load_architecture
 from ..model.template import IGNORE_INDEX
 from .checkpoint import TrainerState, commit_checkpoint, make_state_hooks, resolve_resume, rotate_checkpoints
@@ -381,34 +382,12 @@ class _Run:
         return TrainResult(self.out, final, st.global_step, self.total_steps, last_log, eval_metrics, summary)
 
 
-def train(recipe: TrainRecipe, resume: str | bool | None = None) -> TrainResult:
-    """Run (or resume: ``True`` = latest checkpoint, or a checkpoint path) a training recipe.
-
-    ``run.processes`` N > 1 (or ``auto`` on a machine with several cores) on a CPU: the run
-    starts N processes (:func:`.processes.train_in_processes`) and returns their result; under an
-    outside launcher (``accelerate launch``, ``torchrun``) this process is one of its processes.
-    """
-    n = processes_to_start(recipe)
-    if n > 1:
-        from .processes import train_in_processes
-
-        return train_in_processes(recipe, resume, n)
+def train_one_process(recipe: TrainRecipe, resume: str | bool | None = None) -> TrainResult:
+    """The run in this process (one process, or one of an outside launcher's); :func:`.launch.train`
+    chooses between it and the processes a run starts for itself."""
     return _Run(recipe, resume).run()
 
 
 def train_split_process(recipe: TrainRecipe, resume: str | bool | None = None) -> TrainResult:
     """One of the ``run.processes`` processes that :func:`train` started (each step's batch split)."""
     return _Run(recipe, resume, split_batch=True).run()
-
-
-def processes_to_start(recipe: TrainRecipe) -> int:
-    """How many processes :func:`train` starts for ``recipe``: ``run.processes`` resolved
-    (:func:`cleanmap_train.distributed.resolve_processes`, dividing ``run.batch_size``) on a CPU
-    machine; 1 under an outside launcher, on a GPU machine, or for ``processes: 1``."""
-    setting = recipe.run.processes
-    if setting == 1 or launched_world_size() > 1 or not uses_cpu():
-        if setting not in (1, "auto") and launched_world_size() == 1 and not uses_cpu():
-            log.warning("run.processes=%s applies to CPU runs; on GPUs start one process per GPU with "
-                        "accelerate launch", setting)
-        return 1
-    return resolve_processes(setting, divides=(recipe.run.batch_size,))

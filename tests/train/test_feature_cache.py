@@ -11,7 +11,7 @@ import torch
 from cleanmap_train.model import CleanMapModel, load_architecture
 from cleanmap_train.model.vision import tower_tokens
 from cleanmap_train.train.feature_cache import FeatureCache, extract_features, image_key, tower_fingerprint
-from cleanmap_train.train.loop import train
+from cleanmap_train.train.launch import train
 
 
 class OneProcess:

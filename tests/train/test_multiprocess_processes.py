@@ -24,7 +24,7 @@ from safetensors.torch import load_file
 
 from cleanmap_train import distributed
 from cleanmap_train.cli import main
-from cleanmap_train.train.loop import processes_to_start
+from cleanmap_train.train.launch import processes_to_start
 from cleanmap_train.train.recipe import load_recipe
 from cleanmap_train.train.trackers import read_metrics
 
