@@ -25,7 +25,7 @@ def bare_dataset(out: Path, paths: list[str]) -> Path:
     rows = []
     for k in range(len(paths)):
         row = empty_row()
-        row.update(id=f"r{k}", image={"bytes": b"placeholder", "path": None})
+        row.update(id=f"r{k}", image={"bytes": b"replaced below by a bare path", "path": None})
         rows.append(row)
     rows_to_dataset(rows).save_to_disk(str(out))
     (arrow,) = out.glob("data-*.arrow")

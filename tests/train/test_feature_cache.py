@@ -18,7 +18,7 @@ class OneProcess:
     process_index, num_processes, is_main_process = 0, 1, True
 
     def wait_for_everyone(self):
-        pass
+        """One process: there is nobody to wait for."""
 
 
 def _model(seed: int = 0) -> CleanMapModel:
@@ -77,7 +77,7 @@ def test_a_killed_extraction_resumes_from_its_finished_chunks(tmp_path, rows):
     cache = FeatureCache(tmp_path / "cache", tower_fingerprint(model))
 
     class Killed(Exception):
-        pass
+        """Stands for a kill after the first chunk is written."""
 
     def kill_after_first(path):
         raise Killed(path)
