@@ -32,8 +32,8 @@ from pathlib import Path
 import datasets
 import numpy as np
 import torch
-from safetensors import SafetensorError
-from safetensors.torch import load_file, save_file
+from safetensors import SafetensorError, safe_open
+from safetensors.torch import save_file
 from tqdm.auto import tqdm
 
 from .. import atomic
@@ -95,12 +95,10 @@ class FeatureCache:
         if not self.directory.is_dir():
             return out
         for path in sorted(self.directory.glob("chunk-*.safetensors")):
-            try:
-                from safetensors import safe_open
-
+            try:  # one open: the recorded fingerprint and the tensors
                 with safe_open(str(path), framework="pt") as f:
                     meta = f.metadata() or {}
-                tensors = load_file(str(path))
+                    tensors = {k: f.get_tensor(k) for k in f.keys()}
             except (OSError, SafetensorError, ValueError) as e:
                 log.warning("%s: unreadable feature chunk skipped (%s)", path, " ".join(str(e).split())[:200])
                 continue
