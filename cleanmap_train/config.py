@@ -13,7 +13,6 @@ characters of a value (:func:`quote`).
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 import types
 import typing
@@ -232,11 +231,16 @@ def apply_overrides(data: dict, overrides: list[str]) -> dict:
 
 
 def read_json(path: str | Path, error: type[Exception] = ValueError) -> Any:
-    """Parse a JSON file; malformed JSON raises ``error`` naming the file and the line."""
+    """Parse a JSON file with the package's JSON reader (:func:`cleanmap_train.jsonl.read_json`:
+    a regular UTF-8 file, nesting and integer size bounded); a file that cannot be read or is not
+    valid JSON raises ``error`` with one line naming the file and the line."""
+    from .jsonl import JsonlError
+    from .jsonl import read_json as read_json_file
+
     try:
-        return json.loads(Path(path).read_text())
-    except json.JSONDecodeError as e:
-        raise error(f"{path}: not valid JSON (line {e.lineno}: {e.msg})") from None
+        return read_json_file(path)
+    except JsonlError as e:
+        raise error(str(e)) from None
 
 
 def load_yaml(path: str | Path) -> dict:

@@ -30,6 +30,9 @@ def register_lane_questions(groups) -> None:
     q.add_argument("--max-rows", type=int, default=None, help="only the first N rows of the dataset")
     q.add_argument("--batch-size", type=int, default=8, help="images per forward pass (default 8)")
     q.add_argument("--device", default=None, help="torch device (default: the model's scoring config)")
+    q.add_argument("--allow-absolute-paths", action="store_true",
+                   help="read rows whose image is an absolute path (default: a row's bare image path must lie "
+                        "inside the dataset's folder, as `cleanmap data validate` checks)")
     q.set_defaults(func=run_lane_questions)
 
 
@@ -57,6 +60,7 @@ def _dataset(path: Path, split: str | None):
 def run_lane_questions(args) -> int:
     from ..atomic import write_json, write_text
     from ..config import ConfigError
+    from ..data.images import ImageDecodeError
     from ..data.lane_questions import LANE_QUESTION_TASKS, QUESTION_BY_TASK, reference_answers
     from ..data.schema import with_optional_columns
     from ..evaluation.lane_questions import lane_question_report, lane_question_table
@@ -93,7 +97,11 @@ def run_lane_questions(args) -> int:
         raise UsageError(f"--model {args.model}: a {model_type} model has no text head (it predicts the factors' "
                          "score distributions directly, with no logits over answer tokens), so it cannot answer "
                          "the lane questions; pass an MLLM directory (a cleanmap or hf_vlm export)") from None
-    predictions = answer_dataset(questions, ds, args.batch_size, rows=rows)
+    try:
+        predictions = answer_dataset(questions, ds, args.batch_size, rows=rows,
+                                     allow_absolute=args.allow_absolute_paths)
+    except ImageDecodeError as e:  # an undecodable image, a path out of the dataset's folder
+        raise UsageError(f"--data {args.data} {e}") from None
     report = lane_question_report(refs, predictions)
     report = {"data": str(args.data), "model": str(args.model), **report}
     args.out.mkdir(parents=True, exist_ok=True)

@@ -31,7 +31,11 @@ annotation row: with ``root`` (the dataset's folder, :func:`dataset_folder`) the
 from that folder and must lie inside it (:func:`cleanmap_train.paths.inside`: no ``..`` or
 symlink out of it); an absolute one is read only with ``allow_absolute``
 (``--allow-absolute-paths``), as imports read them. ``save_to_disk`` embeds the bytes of every
-image it can, so only a dataset written by other means holds bare paths.
+image it can, so only a dataset written by other means holds bare paths. :class:`DatasetImages`
+is the one reader of a dataset's image column that every command uses (training, distillation,
+the feature cache, lane questions, the probe): it applies that rule to every row it decodes or
+hashes. A file is opened only if it is a regular file (:func:`cleanmap_train.paths.open_regular`:
+a FIFO or a device is refused, never waited on).
 """
 
 from __future__ import annotations
@@ -42,7 +46,7 @@ from pathlib import Path
 import numpy as np
 from PIL import Image
 
-from ..paths import PathOutsideRoot, inside
+from ..paths import PathOutsideRoot, inside, open_regular, read_regular
 
 #: The longest side an image is decoded at when the caller gives no ``max_side``; larger images are
 #: reduced by an integer factor before conversion (no model of this package reads more than 448 px).
@@ -53,6 +57,9 @@ ANIMATED_FORMATS = ("GIF", "PNG", "WEBP")
 #: The most pixels a WebP is decoded with (about 0.7 GB at its 15 bytes a pixel; 8000 x 6000).
 WEBP_MAX_PIXELS = 48_000_000
 
+
+#: The largest encoded image file read whole (to hash it, :meth:`DatasetImages.encoded`).
+IMAGE_MAX_BYTES = 256 * 2**20
 
 #: What a refusal of a dataset image's absolute path suggests.
 ALLOW_ABSOLUTE_HINT = "or pass --allow-absolute-paths"
@@ -199,9 +206,69 @@ def load_image(source, where: str | None = None, *, mode: str = "RGB", max_side:
     elif not isinstance(source, (str, Path)):
         raise ImageDecodeError(f"{where}: cannot read image: no image data (got {type(source).__name__})")
     try:
-        with Image.open(source) as im:
+        if isinstance(source, (str, Path)):
+            source = open_regular(source, what="image")
+        with source, Image.open(source) as im:
             return _decode(im, where, mode, max_side)
     except ImageDecodeError:
         raise
     except Exception as e:  # noqa: BLE001 - PIL raises many types (OSError, SyntaxError, ...) for corrupt data
         raise ImageDecodeError(f"{where}: cannot read image: {e}") from None
+
+
+class DatasetImages:
+    """The ``image`` column of a dataset, every row read under the saved-dataset path rule.
+
+    ``dataset``: a ``datasets.Dataset`` with an ``image`` column (decoded or not); its folder
+    (:func:`dataset_folder`) is the root its bare image paths must lie inside, an absolute one read
+    only with ``allow_absolute``. ``source`` names the dataset in errors. Every reader of a dataset's
+    images goes through here, so no command reads a file that ``cleanmap data validate`` refuses.
+    """
+
+    def __init__(self, dataset, source: str, *, allow_absolute: bool = False, column: str = "image"):
+        import datasets
+
+        if column not in dataset.column_names:
+            raise ValueError(f"{source}: the dataset has no {column!r} column")
+        self.root = dataset_folder(dataset)
+        images = dataset.select_columns([column])
+        if isinstance(images.features[column], datasets.Image):  # decode here, so bad rows get named
+            images = images.cast_column(column, datasets.Image(decode=False))
+        self.images, self.column = images, column
+        self.source, self.allow_absolute = source, allow_absolute
+
+    def __len__(self) -> int:
+        return len(self.images)
+
+    def value(self, i: int):
+        """Row ``i``'s raw value (``{"bytes", "path"}``, or a PIL image for a dataset in memory)."""
+        return self.images[i][self.column]
+
+    def where(self, i: int) -> str:
+        return f"{self.source} row {i}"
+
+    def load(self, i: int, where: str | None = None, **kwargs) -> Image.Image:
+        """Row ``i`` decoded (:func:`load_image`'s keywords); :class:`ImageDecodeError` naming it."""
+        return self.decode(self.value(i), where or self.where(i), **kwargs)
+
+    def decode(self, value, where: str, **kwargs) -> Image.Image:
+        """A value of this column decoded under the dataset's path rule."""
+        return load_image(value, where, root=self.root, allow_absolute=self.allow_absolute, **kwargs)
+
+    def encoded(self, i: int, where: str | None = None) -> bytes:
+        """Row ``i``'s encoded bytes (its file's, read as a regular file of at most
+        :data:`IMAGE_MAX_BYTES`, for a row that holds only a path); :class:`ImageDecodeError`
+        naming the row for a path the rule refuses or a file that cannot be read."""
+        where = where or self.where(i)
+        value = self.value(i)
+        if isinstance(value, dict) and value.get("bytes") is not None:
+            return bytes(value["bytes"])
+        path = value.get("path") if isinstance(value, dict) else None
+        if not path:
+            raise ImageDecodeError(f"{where}: cannot read image: no image data (neither bytes nor a path)")
+        file = Path(path) if self.root is None else dataset_image_path(path, self.root, where,
+                                                                         allow_absolute=self.allow_absolute)
+        try:
+            return read_regular(file, what="image", max_bytes=IMAGE_MAX_BYTES)
+        except OSError as e:
+            raise ImageDecodeError(f"{where}: cannot read image: {e}") from None

@@ -15,15 +15,11 @@ import numpy as np
 import torch
 from PIL import Image
 
-from ..data.images import load_image
+from ..data.images import DatasetImages
 from ..data.instructions import LANE_CLARITY_TASK, dataset_samples
 from ..factors import FACTORS, LANE_CLARITY_POSITIVE
 from .losses import NO_LABEL
 from .targets import TeacherTargets
-
-#: The package's one image decoder (:func:`cleanmap_train.data.images.load_image`), under the
-#: name :mod:`.teacher` imports: ``read_image(value, where)``; errors name ``where``.
-read_image = load_image
 
 
 def label_arrays(dataset: datasets.Dataset, factor_keys: tuple[str, ...], tasks: tuple[str, ...],
@@ -59,7 +55,7 @@ class DistillDataset(torch.utils.data.Dataset):
     """
 
     def __init__(self, dataset: datasets.Dataset, targets: TeacherTargets, factor_keys: tuple[str, ...],
-                 image_transform, tasks: tuple[str, ...], source: str):
+                 image_transform, tasks: tuple[str, ...], source: str, *, allow_absolute: bool = False):
         ids = tuple(str(v) for v in dataset.select_columns(["id"])["id"])
         if ids != targets.ids:
             raise ValueError(f"{source}: teacher targets are for other rows ({len(targets.ids)} ids vs {len(ids)})")
@@ -70,10 +66,8 @@ class DistillDataset(torch.utils.data.Dataset):
         self.ids = ids
         self.targets = targets
         self.image_transform = image_transform
-        images = dataset.select_columns(["image"])
-        if isinstance(images.features["image"], datasets.Image):  # decode here, so bad rows get named
-            images = images.cast_column("image", datasets.Image(decode=False))
-        self.images = images
+        #: the image column, read under the saved-dataset path rule (``data.allow_absolute_paths``)
+        self.images = DatasetImages(dataset, source, allow_absolute=allow_absolute)
         self.labels, self.clarity = label_arrays(dataset, targets.factor_keys, tasks, source)
         self.teacher_probs = torch.as_tensor(targets.distributions, dtype=torch.float32)
         self.teacher_c_l = torch.as_tensor(targets.c_l, dtype=torch.float32)
@@ -82,7 +76,7 @@ class DistillDataset(torch.utils.data.Dataset):
         return len(self.ids)
 
     def image(self, k: int) -> Image.Image:
-        return load_image(self.images[k]["image"], f"{self.source} row {k} (id {self.ids[k]!r})")
+        return self.images.load(k, f"{self.source} row {k} (id {self.ids[k]!r})")
 
     def __getitem__(self, k: int) -> dict[str, torch.Tensor]:
         return {

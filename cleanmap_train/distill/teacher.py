@@ -28,7 +28,6 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
-import datasets
 import numpy as np
 import torch
 from safetensors import SafetensorError, safe_open
@@ -36,10 +35,10 @@ from safetensors.numpy import load_file, save_file
 from tqdm.auto import tqdm
 
 from ..atomic import write_json
+from ..data.images import DatasetImages
 from ..factors import NUM_ANSWERS
 from ..scoring.loaders import load_scorer
 from ..scoring.settings import ScoringConfig
-from .data import read_image
 from .targets import TeacherTargets
 
 __all__ = ["TeacherCache", "TeacherCacheError", "TeacherTargets", "CacheStats", "teacher_fingerprint", "dataset_key"]
@@ -181,7 +180,7 @@ class TeacherCache:
 
     # ------------------------------------------------------------------ main entry
     def targets(self, dataset, *, key: str | None = None, source: str = "dataset",
-                progress: bool = False) -> tuple[TeacherTargets, CacheStats]:
+                progress: bool = False, allow_absolute: bool = False) -> tuple[TeacherTargets, CacheStats]:
         """The teacher's distributions for every row of ``dataset`` (computing only uncached ids).
 
         Args:
@@ -189,6 +188,8 @@ class TeacherCache:
             key: the dataset key (default: :func:`dataset_key`).
             source: how errors name the dataset (e.g. its path and split).
             progress: show a progress bar while the teacher runs.
+            allow_absolute: rows may name images by absolute path (the saved-dataset path rule,
+                :class:`~cleanmap_train.data.images.DatasetImages`).
         """
         for column in ("id", "image"):
             if column not in dataset.column_names:
@@ -205,25 +206,23 @@ class TeacherCache:
         todo = [i for i, row_id in enumerate(ids) if row_id not in found]
         if todo:
             self._write_info()
-            self._compute(dataset, ids, todo, directory, key, source, found, progress)
+            self._compute(DatasetImages(dataset, source, allow_absolute=allow_absolute), ids, todo, directory, key,
+                          source, found, progress)
         dist = np.stack([found[r][0] for r in ids]) if ids else np.zeros((0, len(self.factor_keys), NUM_ANSWERS))
         c_l = np.array([found[r][1] for r in ids], np.float64)
         stats = CacheStats(len(ids) - len(todo), len(todo), self.teacher_loaded, str(directory))
         return TeacherTargets(tuple(ids), self.factor_keys, dist, c_l), stats
 
-    def _compute(self, dataset, ids, todo, directory, key, source, found, progress) -> None:
+    def _compute(self, images: DatasetImages, ids, todo, directory, key, source, found, progress) -> None:
         scorer = self.scorer()
-        images_ds = dataset.select_columns(["image"])
-        if isinstance(images_ds.features["image"], datasets.Image):  # decode ourselves to name bad rows
-            images_ds = images_ds.cast_column("image", datasets.Image(decode=False))
         bar = tqdm(total=len(todo), desc="teacher", unit="img", disable=not progress)
         for start in range(0, len(todo), PART_SIZE):
             part = todo[start:start + PART_SIZE]
             rows = []
             for b in range(0, len(part), self.config.batch_size):
                 chunk = part[b:b + self.config.batch_size]
-                rows.extend(scorer.score_images([read_image(images_ds[i]["image"], f"{source} row {i} (id {ids[i]!r})")
-                                                  for i in chunk]))
+                rows.extend(scorer.score_images([images.load(i, f"{source} row {i} (id {ids[i]!r})")
+                                                 for i in chunk]))
                 bar.update(len(chunk))
             dist = np.array([[r["distributions"][k] for k in self.factor_keys] for r in rows], np.float64)
             c_l = np.array([r["c_l"] for r in rows], np.float64)

@@ -127,9 +127,11 @@ def build_distill_parts(recipe, accelerator) -> DistillParts:
     src = str(data.path)
     with accelerator.main_process_first():  # the main process fills the cache, the others read it
         train_targets, train_stats = cache.targets(train_ds, source=f"{src} (train)",
-                                                   progress=accelerator.is_main_process)
+                                                   progress=accelerator.is_main_process,
+                                                   allow_absolute=data.allow_absolute_paths)
         eval_targets, eval_stats = cache.targets(eval_ds, source=f"{src} (held-out)",
-                                                 progress=accelerator.is_main_process)
+                                                 progress=accelerator.is_main_process,
+                                                 allow_absolute=data.allow_absolute_paths)
     cache.release()
     info = {"teacher": str(teacher), "fingerprint": cache.fingerprint, "cache": str(cache.root),
             "train": train_stats.to_dict(), "eval": eval_stats.to_dict()}
@@ -139,8 +141,10 @@ def build_distill_parts(recipe, accelerator) -> DistillParts:
 
     tasks = expand_tasks(data.tasks)
     keys = student.factor_keys
-    train_set = DistillDataset(train_ds, train_targets, keys, student.image_transform, tasks, f"{src} (train)")
-    eval_set = DistillDataset(eval_ds, eval_targets, keys, student.image_transform, tasks, f"{src} (held-out)")
+    train_set = DistillDataset(train_ds, train_targets, keys, student.image_transform, tasks, f"{src} (train)",
+                               allow_absolute=data.allow_absolute_paths)
+    eval_set = DistillDataset(eval_ds, eval_targets, keys, student.image_transform, tasks, f"{src} (held-out)",
+                              allow_absolute=data.allow_absolute_paths)
     provenance = {"teacher": str(teacher), "teacher_fingerprint": cache.fingerprint, "kd_ratio": d.kd_ratio,
                   "temperature": d.temperature, "clarity_logit_weight": d.clarity_logit_weight, "data": src,
                   "init": recipe.model.init}

@@ -12,34 +12,31 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ..data.images import load_image
+from ..data.images import DatasetImages
 from ..evaluation.linear_probe import LinearProbe, pooled_features
 
 
 def probe_predictions(model_dir: str | Path, probe_path: str | Path, dataset, batch_size: int = 64,
-                      source: str = "images") -> dict[str, dict[str, float]]:
+                      source: str = "images", allow_absolute: bool = False) -> dict[str, dict[str, float]]:
     """``{factor: {id: predicted label}}`` for every row of ``dataset`` (an ``id`` and an ``image``
-    column), from the tower of the ``cleanmap_mllm`` directory ``model_dir``."""
-    import datasets
-
+    column), from the tower of the ``cleanmap_mllm`` directory ``model_dir``; the images are read
+    under the saved-dataset path rule (:class:`~cleanmap_train.data.images.DatasetImages`)."""
     from ..model import CleanMapModel
     from ..model.vision import tower_tokens
 
     probe = LinearProbe.load(probe_path)
     model = CleanMapModel.from_pretrained(model_dir)
     tower, cfg = model.vision_tower.eval(), model.config.vision
-    images = dataset.select_columns(["id", "image"])
-    if isinstance(images.features["image"], datasets.Image):
-        images = images.cast_column("image", datasets.Image(decode=False))
+    images = DatasetImages(dataset, source, allow_absolute=allow_absolute)
+    all_ids = dataset.select_columns(["id"])["id"]
     ids, feats = [], []
     p = next(tower.parameters())
     for start in range(0, len(images), batch_size):
-        part = images[start:start + batch_size]
-        x = torch.stack([model.image_transform(load_image(v, f"{source} row {start + k}"))
-                         for k, v in enumerate(part["image"])])
+        part = range(start, min(start + batch_size, len(images)))
+        x = torch.stack([model.image_transform(images.load(i)) for i in part])
         with torch.no_grad():
             t = tower_tokens(tower, x.to(device=p.device, dtype=p.dtype), cfg)
         feats.append(pooled_features(t.float().cpu().numpy()))
-        ids += [str(i) for i in part["id"]]
+        ids += [str(all_ids[i]) for i in part]
     pred = probe.predict(np.concatenate(feats))
     return {k: dict(zip(ids, v.tolist(), strict=True)) for k, v in pred.items()}

@@ -115,25 +115,25 @@ class QuestionScorer:
         return QuestionAnswers.from_log_probs(self.questions, self.log_probs(self.scorer.placed(pixel_values)))
 
 
-def answer_dataset(questions, dataset, batch_size: int = 8,
-                   rows: Sequence[int] | None = None) -> dict[str, dict[str, str]]:
+def answer_dataset(questions, dataset, batch_size: int = 8, rows: Sequence[int] | None = None, *,
+                   allow_absolute: bool = False) -> dict[str, dict[str, str]]:
     """image id -> task -> the model's answer, for the rows ``rows`` (default all) of a
     ``datasets.Dataset`` with ``id`` and ``image``; ``questions`` is a question scorer
-    (:func:`question_scorer`). An image that does not decode is an ``ImageDecodeError`` naming
-    its row and id."""
-    from datasets import Image as ImageFeature
-
-    from ..data.images import load_image
+    (:func:`question_scorer`). The images are read under the saved-dataset path rule
+    (:class:`~cleanmap_train.data.images.DatasetImages`: a bare path from inside the dataset's
+    folder, an absolute one only with ``allow_absolute``). An image that does not decode or is
+    refused is an ``ImageDecodeError`` naming its row and id."""
+    from ..data.images import DatasetImages
 
     idx = list(range(len(dataset))) if rows is None else list(rows)
-    images = dataset.select_columns(["id", "image"]).cast_column("image", ImageFeature(decode=False))
+    images = DatasetImages(dataset, "dataset", allow_absolute=allow_absolute)
+    ids = dataset.select_columns(["id"])["id"]
     out: dict[str, dict[str, str]] = {}
     for start in range(0, len(idx), batch_size):
         rows_here = idx[start:start + batch_size]
-        chunk = [images[i] for i in rows_here]
-        pics = [load_image(r["image"], f"row {i} (id {r['id']!r})") for i, r in zip(rows_here, chunk, strict=True)]
+        pics = [images.load(i, f"row {i} (id {ids[i]!r})") for i in rows_here]
         pv = torch.stack([questions.scorer.image_transform(p) for p in pics])
         got = questions.answer_pixel_values(pv)
-        for k, r in enumerate(chunk):
-            out[r["id"]] = {t: got.answers[t][k] for t in got.answers}
+        for k, i in enumerate(rows_here):
+            out[ids[i]] = {t: got.answers[t][k] for t in got.answers}
     return out

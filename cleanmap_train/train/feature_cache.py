@@ -13,7 +13,15 @@ mirrored copy) and ``tokens`` (n, N, C) float16, written atomically. The fingerp
 the tokens depend on: the tower's weights and buffers, its vision config (input size, feature
 map, token grid, crop) and the transform's normalisation, so a changed tower or image never
 reuses an entry; a chunk whose recorded fingerprint or token shape differs from the directory's
-is not used. A second run on the same data reads every entry; a run killed while extracting
+is not used. A chunk is data from disk, checked before use: its ``keys`` must be uint8 and its
+``tokens`` float16, finite and below float16's largest value (65504, where an overflow saturates),
+and the SHA-256 of both, written into the chunk's metadata, must match; a chunk that fails is
+skipped with a warning and its images computed again (a NaN token would train NaN weights). Only
+regular files are read (a FIFO chunk is skipped, not waited on), and, as in a folder scan
+(:func:`cleanmap_train.paths.refuse_links_out`), no link out of the cache is followed: a chunk that
+links outside its folder is skipped, and a default cache folder (``DATA_DIR/tower_features``) or
+a fingerprint folder that links out of the data folder (or the cache) is refused, so no chunk is
+read or written through it. A second run on the same data reads every entry; a run killed while extracting
 keeps its finished chunks and computes only the rest. The extraction is sharded over the run's
 processes (rows ``rank::world``), and each process then reads all chunks.
 
@@ -37,7 +45,8 @@ from safetensors.torch import save_file
 from tqdm.auto import tqdm
 
 from .. import atomic
-from ..data.images import load_image
+from ..paths import PathOutsideRoot, inside, open_regular
+from ..data.images import DatasetImages
 from ..model.vision import tower_tokens
 
 log = logging.getLogger(__name__)
@@ -48,6 +57,34 @@ DEFAULT_DIRNAME = "tower_features"
 _COMPUTING_KEYS = ("model_name", "image_size", "timm_kwargs", "feature_index", "token_grid", "ln_vision_eps",
                    "crop_mode", "dtype")
 FLIP_MARK = b"hflip\x00"
+#: float16's largest finite value: a token there (or beyond) is an overflow, not a feature.
+TOKEN_LIMIT = 65504.0
+
+
+def chunk_checksum(keys: torch.Tensor, tokens: torch.Tensor) -> str:
+    """SHA-256 (hex) of a chunk's ``keys`` (n, 32) uint8 and ``tokens`` (n, N, C) float16 bytes."""
+    h = hashlib.sha256(keys.contiguous().numpy().tobytes())
+    h.update(str(tuple(tokens.shape)).encode())
+    h.update(tokens.contiguous().view(torch.uint8).numpy().tobytes())
+    return h.hexdigest()
+
+
+def chunk_problem(meta: dict, keys, tokens) -> str | None:
+    """Why a chunk's tensors cannot be used (dtype, shape, a non-finite or saturated token, a
+    checksum that does not match), or None."""
+    if keys is None or tokens is None:
+        return "no keys or no tokens"
+    if keys.dtype != torch.uint8 or tokens.dtype != torch.float16:
+        return f"keys {keys.dtype} and tokens {tokens.dtype} (uint8 and float16 are written)"
+    if keys.ndim != 2 or keys.shape[1] != 32 or tokens.ndim != 3 or keys.shape[0] != tokens.shape[0]:
+        return f"keys of shape {tuple(keys.shape)} and tokens of shape {tuple(tokens.shape)}"
+    if not bool(torch.isfinite(tokens).all()):
+        return "tokens that are not finite (NaN or infinity)"
+    if tokens.numel() and float(tokens.abs().max()) >= TOKEN_LIMIT:
+        return f"tokens at float16's limit ({TOKEN_LIMIT:g}: an overflow)"
+    if meta.get("checksum") != chunk_checksum(keys, tokens):
+        return "a checksum that does not match its tensors (changed after it was written)"
+    return None
 
 
 def tower_fingerprint(model) -> str:
@@ -64,16 +101,15 @@ def tower_fingerprint(model) -> str:
     return h.hexdigest()[:24]
 
 
-def image_key(value: dict, flipped: bool, where: str) -> bytes:
-    """The cache key of an image column value (``{"bytes", "path"}``): SHA-256 of its encoded bytes
-    (of the file for a path-only image), with a marker for the mirrored copy."""
-    data = value.get("bytes") if isinstance(value, dict) else None
-    if data is None:
-        path = value.get("path") if isinstance(value, dict) else None
-        if not path:
-            raise ValueError(f"{where}: the image has neither bytes nor a path")
-        data = Path(path).read_bytes()
-    return hashlib.sha256((FLIP_MARK if flipped else b"") + data).digest()
+def image_key(encoded: bytes | dict, flipped: bool, where: str = "image") -> bytes:
+    """The cache key of an image: SHA-256 of its encoded bytes (or of an image column value's
+    ``bytes``), with a marker for the mirrored copy. A path-only row's bytes are read by
+    :meth:`~cleanmap_train.data.images.DatasetImages.encoded` (the saved-dataset path rule)."""
+    if isinstance(encoded, dict):
+        if encoded.get("bytes") is None:
+            raise ValueError(f"{where}: the image holds no bytes; read its file with DatasetImages.encoded")
+        encoded = encoded["bytes"]
+    return hashlib.sha256((FLIP_MARK if flipped else b"") + bytes(encoded)).digest()
 
 
 @dataclass
@@ -85,17 +121,22 @@ class FeatureCache:
 
     @property
     def directory(self) -> Path:
+        """``root/<fingerprint>``; :class:`~cleanmap_train.paths.PathOutsideRoot` if it links out of ``root``."""
+        inside(self.root, self.fingerprint, what="feature cache folder")
         return Path(self.root) / self.fingerprint
 
     def load(self, token_shape: tuple[int, int] | None = None) -> dict[bytes, torch.Tensor]:
-        """Every usable entry: key -> (N, C) float16. A chunk that cannot be read, was written for
-        another fingerprint or holds tokens of another shape is skipped with a warning (its images
-        are computed again)."""
+        """Every usable entry: key -> (N, C) float16. A chunk that cannot be read (not a regular
+        file, a link out of the folder), was written for another fingerprint, holds tokens of
+        another shape or fails :func:`chunk_problem` is skipped with a warning (its images are
+        computed again)."""
         out: dict[bytes, torch.Tensor] = {}
-        if not self.directory.is_dir():
+        directory = self.directory
+        if not directory.is_dir():
             return out
-        for path in sorted(self.directory.glob("chunk-*.safetensors")):
-            try:  # one open: the recorded fingerprint and the tensors
+        for path in sorted(directory.glob("chunk-*.safetensors")):
+            try:  # a regular file inside the folder (never a FIFO, nor a link out), then one open
+                open_regular(path, what="feature chunk", root=directory).close()
                 with safe_open(str(path), framework="pt") as f:
                     meta = f.metadata() or {}
                     tensors = {k: f.get_tensor(k) for k in f.keys()}
@@ -103,9 +144,12 @@ class FeatureCache:
                 log.warning("%s: unreadable feature chunk skipped (%s)", path, " ".join(str(e).split())[:200])
                 continue
             keys, tokens = tensors.get("keys"), tensors.get("tokens")
-            if meta.get("fingerprint") != self.fingerprint or keys is None or tokens is None \
-                    or keys.shape[0] != tokens.shape[0] or keys.shape[1:] != (32,) or tokens.ndim != 3:
-                log.warning("%s: feature chunk of another tower or malformed; not used", path)
+            if meta.get("fingerprint") != self.fingerprint:
+                log.warning("%s: feature chunk of another tower; not used", path)
+                continue
+            problem = chunk_problem(meta, keys, tokens)
+            if problem:
+                log.warning("%s: feature chunk with %s; not used (its images are computed again)", path, problem)
                 continue
             if token_shape is not None and tuple(tokens.shape[1:]) != tuple(token_shape):
                 log.warning("%s: tokens of shape %s, the tower gives %s; not used", path,
@@ -117,43 +161,51 @@ class FeatureCache:
 
     def write_chunk(self, keys: list[bytes], tokens: torch.Tensor) -> Path:
         """Write one chunk atomically (named by the digest of its keys); returns its path."""
-        self.directory.mkdir(parents=True, exist_ok=True)
+        directory = self.directory
+        directory.mkdir(parents=True, exist_ok=True)
+        inside(self.root, self.fingerprint, what="feature cache folder")  # not made a link out meanwhile
         name = hashlib.sha256(b"".join(keys)).hexdigest()[:20]
-        path = self.directory / f"chunk-{name}.safetensors"
+        path = directory / f"chunk-{name}.safetensors"
         arr = torch.from_numpy(np.frombuffer(b"".join(keys), dtype=np.uint8).reshape(len(keys), 32).copy())
+        tokens = tokens.to(torch.float16).contiguous()
         with atomic.atomic_path(path) as tmp:
-            save_file({"keys": arr, "tokens": tokens.to(torch.float16).contiguous()}, str(tmp),
-                      metadata={"fingerprint": self.fingerprint})
+            save_file({"keys": arr, "tokens": tokens}, str(tmp),
+                      metadata={"fingerprint": self.fingerprint, "checksum": chunk_checksum(arr, tokens)})
         return path
 
 
 def cache_root(data_path: str | Path, cache_dir: str | Path | None) -> Path:
-    """Where a recipe's cache lives: ``data.feature_cache_dir``, else ``DATA_DIR/tower_features``."""
-    return Path(cache_dir) if cache_dir else Path(data_path) / DEFAULT_DIRNAME
-
-
-def _images(dataset: datasets.Dataset) -> datasets.Dataset:
-    images = dataset.select_columns(["image"])
-    if isinstance(images.features["image"], datasets.Image):
-        images = images.cast_column("image", datasets.Image(decode=False))
-    return images
+    """Where a recipe's cache lives: ``data.feature_cache_dir``, else ``DATA_DIR/tower_features``,
+    which must not be a link out of the data folder (:class:`~cleanmap_train.paths.PathOutsideRoot`:
+    the cache would be read and written outside it; name such a place as ``data.feature_cache_dir``)."""
+    if cache_dir:
+        return Path(cache_dir)
+    try:
+        inside(data_path, DEFAULT_DIRNAME, what="feature cache folder")
+    except PathOutsideRoot as e:
+        raise PathOutsideRoot(f"{e} (a link out of the data folder is not followed; give the place as "
+                              "data.feature_cache_dir)") from None
+    return Path(data_path) / DEFAULT_DIRNAME
 
 
 def extract_features(model, dataset: datasets.Dataset, cache: FeatureCache, flips: bool, accelerator,
                      source: str, batch_size: int = 64, chunk_size: int = 256, progress: bool = False,
-                     chunk_written=None) -> tuple[torch.Tensor, dict]:
+                     chunk_written=None, allow_absolute: bool = False) -> tuple[torch.Tensor, dict]:
     """The tower tokens of every row of ``dataset``: (rows, V, N, C) float16, V = 2 with ``flips``
     (index 1: the mirrored image), read from ``cache`` or computed and added to it.
 
     Each process computes the missing rows ``rank::world`` in batches of ``batch_size``, writing a
     chunk every ``chunk_size`` images (``chunk_written(path)`` is called after each, for tests);
     then all processes read the whole cache. Returns the tokens and a summary (entries found,
-    computed here, seconds). Raises ``ImageDecodeError`` naming the row of a bad image.
+    computed here, seconds). Raises ``ImageDecodeError`` naming the row of a bad image. The images
+    are read under the saved-dataset path rule (:class:`~cleanmap_train.data.images.DatasetImages`;
+    ``allow_absolute``: ``data.allow_absolute_paths``).
     """
     t0 = time.perf_counter()
-    images = _images(dataset)
+    images = DatasetImages(dataset, source, allow_absolute=allow_absolute)
     views = (False, True) if flips else (False,)
-    keys = [[image_key(images[i]["image"], f, f"{source} row {i}") for f in views] for i in range(len(images))]
+    encoded = (images.encoded(i) for i in range(len(images)))
+    keys = [[image_key(data, f) for f in views] for data in encoded]
     tower, cfg = model.vision_tower, model.config.vision
     p = next(tower.parameters())
     with torch.no_grad():
@@ -177,7 +229,7 @@ def extract_features(model, dataset: datasets.Dataset, cache: FeatureCache, flip
                disable=not (progress and accelerator.is_main_process))
     for start in range(0, len(todo), batch_size):
         rows = todo[start:start + batch_size]
-        x = torch.stack([model.image_transform(load_image(images[i]["image"], f"{source} row {i}")) for i in rows])
+        x = torch.stack([model.image_transform(images.load(i)) for i in rows])
         for v, flipped in enumerate(views):
             with torch.no_grad():
                 t = tower_tokens(tower, (x.flip(-1) if flipped else x).to(device=p.device, dtype=p.dtype), cfg)

@@ -147,7 +147,8 @@ class _Run:
                     self.out, model, self.train_set.dataset, expand_tasks(recipe.data.tasks), stage,
                     run.seed, f"{recipe.data.path} (train)", self.accelerator, progress=run.progress_bar,
                     # the stage runs on the main process; with the run's cores as its threads
-                    threads=self.accelerator.num_processes if split_batch else None, features=features)
+                    threads=self.accelerator.num_processes if split_batch else None, features=features,
+                    allow_absolute=recipe.data.allow_absolute_paths)
             if recipe.data.feature_cache and features is None:  # the tower the first stage trained, frozen now
                 features = self._tower_features(model, flips=False)
             if features is not None:
@@ -187,7 +188,7 @@ class _Run:
         cache = FeatureCache(cache_root(data.path, data.feature_cache_dir), tower_fingerprint(model))
         tokens, self.feature_summary = extract_features(
             model, self.train_set.dataset, cache, flips, self.accelerator, f"{data.path} (train)",
-            progress=self.recipe.run.progress_bar)
+            progress=self.recipe.run.progress_bar, allow_absolute=data.allow_absolute_paths)
         return tokens
 
     def _build_data(self, model: CleanMapModel) -> None:

@@ -39,7 +39,7 @@ from tqdm.auto import tqdm
 from transformers import get_cosine_schedule_with_warmup
 
 from ..config import read_json, to_dict
-from ..data.images import load_image
+from ..data.images import DatasetImages
 from ..data.lane_annotations import LANES_COLUMN
 from ..data.lane_questions import QUESTION_BY_TASK, lane_samples
 from ..factors import FACTORS, NUM_ANSWERS
@@ -139,15 +139,13 @@ def mirrored_columns(tasks: tuple[str, ...]) -> tuple[list[int], list[int]]:
     return [j if j >= 0 else k for k, j in enumerate(swap)], unknown
 
 
-def decode_images(dataset: datasets.Dataset, image_transform, source: str) -> torch.Tensor:
-    """Every image of ``dataset`` through the model's transform -> (rows, 3, S, S) float32.
+def decode_images(dataset: datasets.Dataset, image_transform, source: str, allow_absolute: bool = False) -> torch.Tensor:
+    """Every image of ``dataset`` through the model's transform -> (rows, 3, S, S) float32, read
+    under the saved-dataset path rule (:class:`~cleanmap_train.data.images.DatasetImages`).
 
     Raises :class:`~cleanmap_train.data.images.ImageDecodeError` naming the row."""
-    images = dataset.select_columns(["image"])
-    if isinstance(images.features["image"], datasets.Image):  # decode here, so bad rows get named
-        images = images.cast_column("image", datasets.Image(decode=False))
-    return torch.stack([image_transform(load_image(images[i]["image"], f"{source} row {i}"))
-                        for i in range(len(images))])
+    images = DatasetImages(dataset, source, allow_absolute=allow_absolute)
+    return torch.stack([image_transform(images.load(i)) for i in range(len(images))])
 
 
 def factor_tasks(tasks: tuple[str, ...]) -> tuple[str, ...]:
@@ -157,7 +155,7 @@ def factor_tasks(tasks: tuple[str, ...]) -> tuple[str, ...]:
 
 def pretrain_tower(model, dataset: datasets.Dataset, tasks: tuple[str, ...], section: PretrainSection,
                    seed: int, source: str = "training data", progress: bool = False,
-                   features: torch.Tensor | None = None) -> dict:
+                   features: torch.Tensor | None = None, allow_absolute: bool = False) -> dict:
     """Run the stage on ``model`` (a :class:`~cleanmap_train.model.CleanMapModel`) in place.
 
     ``dataset`` is the training split (an image column and the factor label columns). Trains
@@ -165,7 +163,8 @@ def pretrain_tower(model, dataset: datasets.Dataset, tasks: tuple[str, ...], sec
     :class:`FactorReadout`; returns the summary (losses, seconds). The tower's ``requires_grad``
     and train/eval mode are restored afterwards. ``features``: the frozen tower's cached tokens of
     every row, (rows, V, N, C) (train.feature_cache; V = 2 holds the mirrored view at index 1),
-    read instead of running the tower; only with ``train_tower`` off.
+    read instead of running the tower; only with ``train_tower`` off. ``allow_absolute``: the
+    rows may name images by absolute path (``data.allow_absolute_paths``).
     """
     if features is not None and section.train_tower:
         raise ValueError("pretrain: cached tower features cannot train the tower; set pretrain.train_tower: false")
@@ -175,7 +174,7 @@ def pretrain_tower(model, dataset: datasets.Dataset, tasks: tuple[str, ...], sec
     swap, unknown = mirrored_columns(tasks)
     t0 = time.perf_counter()
     targets = answer_targets(dataset, tasks, source)
-    pixels = decode_images(dataset, model.image_transform, source) if features is None else features
+    pixels = decode_images(dataset, model.image_transform, source, allow_absolute) if features is None else features
     decode_seconds = time.perf_counter() - t0
     device = model.device
     with torch.random.fork_rng(devices=[]):  # the read-out's init must not move the global RNG
@@ -295,7 +294,7 @@ def intra_op_threads(n: int | None):
 
 def run_stage(out: Path, model, dataset: datasets.Dataset, tasks: tuple[str, ...], section: PretrainSection,
               seed: int, source: str, accelerator, progress: bool = False, threads: int | None = None,
-              features: torch.Tensor | None = None) -> dict:
+              features: torch.Tensor | None = None, allow_absolute: bool = False) -> dict:
     """The stage of a run: load it from ``out`` if it was done, else train and save it.
 
     Under several processes the main process trains and saves; the others wait and load it.
@@ -314,7 +313,8 @@ def run_stage(out: Path, model, dataset: datasets.Dataset, tasks: tuple[str, ...
         return dict(summary, loaded=True)
     if accelerator.is_main_process:
         with intra_op_threads(threads):
-            summary = pretrain_tower(model, dataset, tasks, section, seed, source, progress, features)
+            summary = pretrain_tower(model, dataset, tasks, section, seed, source, progress, features,
+                                     allow_absolute=allow_absolute)
         summary["threads"] = threads or torch.get_num_threads()
         summary.update(settings=to_dict(section), seed=seed)
         save_stage(out, model, summary)

@@ -88,6 +88,8 @@ class DataSection:
     # needs vision.frozen; scoring and export still run the tower
     feature_cache: bool = False
     feature_cache_dir: str | None = None  # where the cache lives (null: DATA_DIR/tower_features)
+    # a row's bare image path is read from inside the dataset's folder; true: absolute ones too
+    allow_absolute_paths: bool = False
 
     def __post_init__(self):
         tasks = expand_tasks(self.tasks)

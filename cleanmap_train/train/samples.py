@@ -25,7 +25,7 @@ import datasets
 import numpy as np
 import torch
 
-from ..data.images import load_image
+from ..data.images import DatasetImages
 from ..data.instructions import LANE_CLARITY_TASK, dataset_samples
 from ..data.photos import source_photo
 from ..factors import LANE_CLARITY_NEGATIVE, LANE_CLARITY_POSITIVE, SCORE_MAX, VISIBILITY_KEY
@@ -99,13 +99,9 @@ class TaskExampleDataset(torch.utils.data.Dataset):
     """Map-style dataset of :class:`TaskExample` -> dict(pixel_values, prompt, answer, task)."""
 
     def __init__(self, dataset: datasets.Dataset, examples: list[TaskExample], image_transform, source: str,
-                 split: dict | None = None):
-        if "image" not in dataset.column_names:
-            raise ValueError(f"{source}: the dataset has no 'image' column")
-        images = dataset.select_columns(["image"])
-        if isinstance(images.features["image"], datasets.Image):  # decode here, so bad rows get named
-            images = images.cast_column("image", datasets.Image(decode=False))
-        self.images = images
+                 split: dict | None = None, *, allow_absolute: bool = False):
+        #: the image column, read under the saved-dataset path rule (``data.allow_absolute_paths``)
+        self.images = DatasetImages(dataset, source, allow_absolute=allow_absolute)
         self.dataset = dataset
         self.examples = examples
         self.image_transform = image_transform
@@ -130,7 +126,7 @@ class TaskExampleDataset(torch.utils.data.Dataset):
         if self.features is not None:
             return {"vision_tokens": self.features[ex.row, 0].float(), "prompt": ex.prompt, "answer": ex.answer,
                     "task": ex.task}
-        image = load_image(self.images[ex.row]["image"], f"{self.source} {_row_name(self.dataset, ex.row)}")
+        image = self.images.load(ex.row, f"{self.source} {_row_name(self.dataset, ex.row)}")
         pixels = self.image_transform(image)
         return {"pixel_values": pixels, "prompt": ex.prompt, "answer": ex.answer, "task": ex.task}
 
@@ -283,9 +279,10 @@ def training_sets(data, image_transform) -> tuple[TaskExampleDataset, TaskExampl
     train_set = TaskExampleDataset(
         train_ds, build_examples(train_ds, tasks, f"{src} (train)", data.max_train_rows, data.task_repeats,
                                  lane_clarity=data.lane_clarity_target, seed=data.split_seed),
-        image_transform, f"{src} (train)")
+        image_transform, f"{src} (train)", allow_absolute=data.allow_absolute_paths)
     record = {**split.record, "evaluated_rows": len(eval_ds) if data.eval_max_rows is None
               else min(len(eval_ds), data.eval_max_rows)}
     eval_set = TaskExampleDataset(eval_ds, build_examples(eval_ds, tasks, f"{src} (held-out)", data.eval_max_rows),
-                                  image_transform, f"{src} (held-out)", split=record)
+                                  image_transform, f"{src} (held-out)", split=record,
+                                  allow_absolute=data.allow_absolute_paths)
     return train_set, eval_set
