@@ -9,16 +9,25 @@ logits in float64, C_L = sigmoid(clear logit), the degradation head flipped back
 scale. :func:`load_onnx_scorer` is the loader of ``model_type: cleanmap_student_onnx``, declared as
 an entry point of the ``cleanmap_train.scorers`` group in ``pyproject.toml`` (see
 :mod:`cleanmap_train.scoring.loaders`).
+
+The directory's ``config.json`` is untrusted input (:func:`read_onnx_config`): its model file must
+lie inside the directory (``onnx.file`` absolute or with ``../`` is refused, as the MLLM loader
+refuses its weight files), its preprocessing must be a 3-channel square input of at most
+:data:`MAX_INPUT_SIDE` px with three finite means and positive stds, and every refusal (of the
+config, or of the model file by onnxruntime) is one :class:`~cleanmap_train.config.ConfigError` line
+naming the file.
 """
 
 from __future__ import annotations
 
-import json
+import math
 from pathlib import Path
 
 import numpy as np
 from PIL import Image
 
+from ..config import ConfigError, read_json
+from ..paths import PathOutsideRoot, inside
 from ..scoring.rows import BatchedRows
 from ..scoring.settings import ScoringConfig
 from .stored import answer_probs_from_stored
@@ -27,6 +36,56 @@ ONNX_MODEL_TYPE = "cleanmap_student_onnx"
 CONFIG_NAME = "config.json"
 _RESAMPLE = {"bicubic": Image.Resampling.BICUBIC, "bilinear": Image.Resampling.BILINEAR,
              "nearest": Image.Resampling.NEAREST, "lanczos": Image.Resampling.LANCZOS}
+#: The largest input side an ONNX student may ask for (the students export at 64 to 448 px; a
+#: tampered [3, 40000, 40000] would make every image a 19 GB float32 batch).
+MAX_INPUT_SIDE = 1024
+#: The smallest (the MLLM's vision.image_size rule).
+MIN_INPUT_SIDE = 8
+
+
+def _numbers(value, n: int) -> bool:
+    return (isinstance(value, list) and len(value) == n
+            and all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in value))
+
+
+def read_onnx_config(directory: str | Path) -> tuple[dict, Path]:
+    """``(config, model file)`` of an ONNX student directory, checked; :class:`ConfigError` with one
+    line naming ``config.json`` and the key for anything missing, malformed or out of bounds."""
+    d = Path(directory)
+    path = d / CONFIG_NAME
+    if not path.is_file():
+        raise ConfigError(f"{d}: not an ONNX student directory (no {CONFIG_NAME})")
+    data = read_json(path, ConfigError)
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}: expected a JSON object, got {type(data).__name__}")
+    if data.get("model_type") != ONNX_MODEL_TYPE:
+        raise ConfigError(f"{path}: model_type is {data.get('model_type')!r}, expected {ONNX_MODEL_TYPE!r}")
+    keys = data.get("factor_keys")
+    if not isinstance(keys, list) or not keys or not all(isinstance(k, str) for k in keys):
+        raise ConfigError(f"{path}: factor_keys must be a non-empty list of factor names, got {keys!r:.100}")
+    onnx = data.get("onnx")
+    if not isinstance(onnx, dict) or not isinstance(onnx.get("file"), str) or not onnx["file"]:
+        raise ConfigError(f"{path}: onnx.file must name the model file (a path inside {d})")
+    try:
+        onnx_file = inside(d, onnx["file"], what="onnx.file")
+    except PathOutsideRoot as e:
+        raise ConfigError(f"{path}: {e}") from None
+    pre = data.get("preprocess")
+    if not isinstance(pre, dict):
+        raise ConfigError(f"{path}: preprocess must be an object (input_size, mean, std, interpolation)")
+    size = pre.get("input_size")
+    if not (_numbers(size, 3) and all(isinstance(v, int) for v in size) and size[0] == 3 and size[1] == size[2]):
+        raise ConfigError(f"{path}: preprocess.input_size must be [3, S, S] (3 channels, a square side S), "
+                          f"got {size!r:.100}")
+    if not MIN_INPUT_SIDE <= size[2] <= MAX_INPUT_SIDE:
+        raise ConfigError(f"{path}: preprocess.input_size side {size[2]} is outside {MIN_INPUT_SIDE}.."
+                          f"{MAX_INPUT_SIDE} px")
+    for key in ("mean", "std"):
+        if not _numbers(pre.get(key), 3):
+            raise ConfigError(f"{path}: preprocess.{key} must be three finite numbers, got {pre.get(key)!r:.100}")
+    if min(pre["std"]) <= 0:
+        raise ConfigError(f"{path}: preprocess.std must be positive, got {pre['std']}")
+    return data, onnx_file
 
 
 class NumpyImageTransform:
@@ -37,10 +96,10 @@ class NumpyImageTransform:
         self.size = int(preprocess["input_size"][-1])
         self.crop_mode = preprocess.get("crop_mode", "squash")
         if self.crop_mode not in ("squash", "center"):
-            raise ValueError(f"{source}: crop_mode {self.crop_mode!r} has no numpy transform (squash or center)")
+            raise ConfigError(f"{source}: crop_mode {self.crop_mode!r} has no numpy transform (squash or center)")
         interp = preprocess.get("interpolation", "bicubic")
         if interp not in _RESAMPLE:
-            raise ValueError(f"{source}: interpolation {interp!r} is not one of {sorted(_RESAMPLE)}")
+            raise ConfigError(f"{source}: interpolation {interp!r} is not one of {sorted(_RESAMPLE)}")
         self.resample = _RESAMPLE[interp]
         self.mean = np.asarray(preprocess["mean"], np.float32).reshape(3, 1, 1)
         self.std = np.asarray(preprocess["std"], np.float32).reshape(3, 1, 1)
@@ -84,27 +143,29 @@ class OnnxStudentScorer(BatchedRows):
 
         d = Path(directory)
         path = d / CONFIG_NAME
-        data = json.loads(path.read_text())
-        if data.get("model_type") != ONNX_MODEL_TYPE:
-            raise ValueError(f"{path}: model_type is {data.get('model_type')!r}, expected {ONNX_MODEL_TYPE!r}")
+        data, onnx_file = read_onnx_config(d)
+        self.transform = NumpyImageTransform(data["preprocess"], str(path))
         self.config = config or ScoringConfig.for_directory(d)
         self.head_keys = tuple(data["factor_keys"])
         missing = [k for k in self.config.factor_keys if k not in self.head_keys]
         if missing:
-            raise ValueError(f"the scoring config asks for factor(s) {missing} but {path} has heads only for "
+            raise ConfigError(f"the scoring config asks for factor(s) {missing} but {path} has heads only for "
                              f"{list(self.head_keys)}; score with a factors_set the student covers")
-        onnx_file = d / data["onnx"]["file"]
         if not onnx_file.is_file():
-            raise FileNotFoundError(f"{onnx_file}: the ONNX model named in {path} is missing")
+            raise ConfigError(f"{onnx_file}: the ONNX model named in {path} is missing (or not a regular file)")
         opts = ort.SessionOptions()
         if threads:
             opts.intra_op_num_threads = threads
         providers = ["CPUExecutionProvider"]
         if str(device or "").startswith("cuda") and "CUDAExecutionProvider" in ort.get_available_providers():
             providers.insert(0, "CUDAExecutionProvider")
-        self.session = ort.InferenceSession(str(onnx_file), opts, providers=providers)
+        try:
+            self.session = ort.InferenceSession(str(onnx_file), opts, providers=providers)
+        except Exception as e:  # noqa: BLE001 - onnxruntime raises its own types (Fail, InvalidGraph, ...)
+            reason = " ".join(str(e).split())
+            raise ConfigError(f"{onnx_file}: onnxruntime cannot load the model named in {path} "
+                              f"({reason[:300]}{'...' if len(reason) > 300 else ''})") from None
         self.onnx_file = onnx_file
-        self.transform = NumpyImageTransform(data["preprocess"], str(path))
         self.device = self.session.get_providers()[0]
 
     @property
