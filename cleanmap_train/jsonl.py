@@ -141,8 +141,10 @@ def quoted(value: str, limit: int = QUOTE_CHARS) -> str:
 
 def read_text_lines(path: str | Path) -> list[str]:
     """The LF-separated lines of a UTF-8 file (a BOM dropped); bytes that are not UTF-8 are kept
-    as surrogate escapes, so that :func:`undecodable` names the line that holds them."""
-    text = Path(path).read_bytes().decode("utf-8", errors="surrogateescape")
+    as surrogate escapes, so that :func:`undecodable` names the line that holds them. Only a
+    regular file is read (:func:`cleanmap_train.paths.read_regular`: a FIFO or a device is a
+    :class:`~cleanmap_train.paths.NotARegularFile`, an ``OSError``, never waited on)."""
+    text = read_regular(path, what="text file").decode("utf-8", errors="surrogateescape")
     return split_lines(text.removeprefix("\ufeff"))
 
 
@@ -198,6 +200,8 @@ def read_jsonl(path: str | Path) -> list[dict]:
         lines = read_text_lines(p)
     except FileNotFoundError:
         raise JsonlError(f"{p}: no such file") from None
+    except OSError as e:  # a FIFO, a device, a folder
+        raise JsonlError(str(e) if str(p) in str(e) else f"{p}: cannot read ({e.strerror or e})") from None
     rows = []
     for n, row, problem in jsonl_objects(lines):
         if problem:

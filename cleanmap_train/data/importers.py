@@ -27,7 +27,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from ..factors import FACTOR_KEYS, FACTORS, SCORE_MAX, SCORE_MIN
-from ..jsonl import jsonl_objects, read_text_lines, undecodable, write_jsonl
+from ..jsonl import jsonl_objects, quoted, read_text_lines, undecodable, write_jsonl
 from ..paths import inside
 from .images import load_image
 from .schema import HUMAN_CONFIDENCE, METADATA_COLUMNS, check_score, check_timestamp, empty_row
@@ -148,7 +148,8 @@ def parse_row(raw: dict, images_root: Path, *, csv_text: bool, default_source: s
     the file is decoded as an image before its bytes are kept."""
     unknown = sorted(k for k in raw if k not in ANNOTATION_COLUMNS)
     if unknown:
-        raise ValueError(f"unknown column(s) {', '.join(map(repr, unknown))} (known: {', '.join(ANNOTATION_COLUMNS)})")
+        raise ValueError(f"{len(unknown)} unknown column(s) {quoted(', '.join(map(repr, unknown)))} "
+                         f"(known: {', '.join(ANNOTATION_COLUMNS)})")
     image = raw.get("image")
     if not isinstance(image, str) or not image.strip():
         raise ValueError("the 'image' path is missing")

@@ -35,6 +35,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from ..jsonl import JsonError, parse_json, quoted
 from .paint import MIN_PAINT_PIXELS, paint_mask
 from .scenes import MARKING_SHIFT, LineMarking, SceneParams, line_centre_points, line_markings
 from .visibility import MIN_LANE_PIXELS, measure_visibility, tile_quality, tile_size, tile_sums
@@ -107,15 +108,17 @@ def _choice(d: dict, key: str, allowed: tuple[str, ...], where: str) -> str | No
 
 def parse_lanes(text: str, where: str = "lanes") -> LaneAnnotation:
     """The ``lanes`` JSON -> :class:`LaneAnnotation`; ``ValueError`` naming ``where`` and the problem."""
+    if not isinstance(text, str):
+        raise ValueError(f"{where}: not valid JSON: expected a JSON text, got {type(text).__name__}")
     try:
-        d = json.loads(text)
-    except (TypeError, json.JSONDecodeError) as e:
-        raise ValueError(f"{where}: not valid JSON: {e}") from None
+        d = parse_json(text)
+    except JsonError as e:
+        raise ValueError(f"{where}: not valid JSON: {e.detail} (line {e.line})") from None
     if not isinstance(d, dict) or d.get("v") != LANES_VERSION:
         raise ValueError(f"{where}: expected an object with \"v\": {LANES_VERSION}")
     unknown = sorted(set(d) - {"v", "complete", "ego_lane", "lines"})
     if unknown:
-        raise ValueError(f"{where}: unknown key(s) {', '.join(unknown)}")
+        raise ValueError(f"{where}: {len(unknown)} unknown key(s) {quoted(', '.join(unknown))}")
     complete = d.get("complete", False)
     if not isinstance(complete, bool):
         raise ValueError(f"{where}: complete={complete!r} must be true or false")
@@ -132,7 +135,7 @@ def parse_lanes(text: str, where: str = "lanes") -> LaneAnnotation:
             raise ValueError(f"{w}: must be an object")
         extra = sorted(set(ln) - {"side", "style", "colour", "visible", "points"})
         if extra:
-            raise ValueError(f"{w}: unknown key(s) {', '.join(extra)}")
+            raise ValueError(f"{w}: {len(extra)} unknown key(s) {quoted(', '.join(extra))}")
         side = ln.get("side")
         if isinstance(side, bool) or not isinstance(side, int) or side == 0 or abs(side) > MAX_LINES:
             raise ValueError(f"{w}: side={side!r} must be a non-zero integer (-1 left of the ego lane, +1 right)")

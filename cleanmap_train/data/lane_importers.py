@@ -25,7 +25,6 @@ line of the road (``complete`` is false: CULane draws at most four lanes, TuSimp
 
 from __future__ import annotations
 
-import json
 import math
 import re
 from collections.abc import Iterable, Sequence
@@ -34,7 +33,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ..jsonl import read_text_lines
+from ..jsonl import JsonError, parse_json, read_text_lines
 from ..paths import PathOutsideRoot, inside
 from .images import ImageDecodeError, load_image
 from .lane_annotations import annotation_from_line_masks, dump_lanes
@@ -111,9 +110,9 @@ def _numbered_labels(path: str | Path) -> list[tuple[int, tuple[str, list[list[t
             continue
         where = f"{p}:{n}"
         try:
-            obj = json.loads(text)
-        except json.JSONDecodeError as e:
-            raise LaneLabelError(f"{where}: not a JSON object: {e}") from None
+            obj = parse_json(text)
+        except JsonError as e:
+            raise LaneLabelError(f"{where}: not a JSON object: {e.problem}") from None
         if not isinstance(obj, dict) or not {"lanes", "h_samples", "raw_file"} <= set(obj):
             raise LaneLabelError(f"{where}: expected an object with lanes, h_samples and raw_file")
         ys, lanes, raw = obj["h_samples"], obj["lanes"], obj["raw_file"]
@@ -171,8 +170,12 @@ def read_culane_lines(path: str | Path) -> list[list[tuple[float, float]]]:
     p = Path(path)
     if not p.exists():
         return []
+    try:
+        lines = read_text_lines(p)
+    except OSError as e:  # a FIFO, a device, a folder: refused, never waited on
+        raise LaneLabelError(str(e) if str(p) in str(e) else f"{p}: cannot read ({e})") from None
     lanes = []
-    for n, text in enumerate(read_text_lines(p), 1):
+    for n, text in enumerate(lines, 1):
         parts = text.split()
         if not parts:
             continue

@@ -24,6 +24,7 @@ from datetime import datetime
 import datasets
 
 from ..factors import FACTOR_KEYS, SCORE_MAX, SCORE_MIN
+from ..jsonl import quoted
 
 METADATA_COLUMNS: tuple[str, ...] = ("link_area", "local_map_id", "timestamp", "source")
 HUMAN_CONFIDENCE = "human_confidence"
@@ -84,7 +85,7 @@ def row_problems(row: Mapping) -> list[str]:
     problems = []
     unknown = sorted(set(row) - set(COLUMNS))
     if unknown:
-        problems.append(f"unknown column(s) {', '.join(unknown)}")
+        problems.append(f"{len(unknown)} unknown column(s) {quoted(', '.join(unknown))}")
     rid = row.get("id")
     if not isinstance(rid, str) or not rid.strip():
         problems.append(f"id={rid!r} must be a non-empty string")

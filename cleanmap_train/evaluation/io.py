@@ -15,14 +15,13 @@ CSV) or the row (Parquet, 1-based). Ids are compared as strings, so ``7`` and ``
 from __future__ import annotations
 
 import csv
-import json
 import math
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
 from ..factors import FACTOR_KEYS, LANE_WEIGHT, SCORE_MAX, SCORE_MIN, check_factor_key, default_weights
-from ..jsonl import jsonl_objects
+from ..jsonl import JsonError, jsonl_objects, parse_json
 
 #: File suffixes understood by :func:`read_table`.
 JSONL_SUFFIXES = (".jsonl", ".ndjson")
@@ -130,7 +129,11 @@ def _number(value, field: str, where: str, lo: float, hi: float) -> float:
             raise EvaluationInputError(f"{where}: {field} must be a number, got {shown!r}") from None
     if not isinstance(value, (int, float)):
         raise EvaluationInputError(f"{where}: {field} must be a number, got {type(value).__name__} {value!r}")
-    x = float(value)
+    try:
+        x = float(value)
+    except OverflowError:  # an integer beyond float's range
+        x = math.inf if value > 0 else -math.inf
+        shown = f"an integer of {len(str(abs(value)))} digits"
     if not math.isfinite(x) or x < lo or x > hi:
         raise EvaluationInputError(f"{where}: {field} = {shown} is outside [{lo:g}, {hi:g}]")
     return x
@@ -149,9 +152,9 @@ def _factor_mapping(value, where: str) -> dict[str, float]:
     """A ``factors`` value (mapping, or JSON text in CSV/Parquet) -> {key: score}, nulls dropped."""
     if isinstance(value, str):
         try:
-            value = json.loads(value)
-        except json.JSONDecodeError as e:
-            raise EvaluationInputError(f"{where}: 'factors' is not valid JSON ({e.msg})") from None
+            value = parse_json(value)
+        except JsonError as e:
+            raise EvaluationInputError(f"{where}: 'factors' is {e.problem}") from None
     if not isinstance(value, Mapping):
         raise EvaluationInputError(f"{where}: 'factors' must be a mapping of factor key -> score")
     out = {}

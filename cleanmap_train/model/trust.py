@@ -11,11 +11,11 @@ the key, so the refusal does not depend on a prompt or a library default.
 
 from __future__ import annotations
 
-import json
 from collections.abc import Iterator
 from pathlib import Path
 
 from ..config import ConfigError
+from ..jsonl import JsonlError, read_json
 
 #: Config keys through which transformers loads classes from the directory's own Python files.
 REMOTE_CODE_KEYS = ("auto_map", "custom_pipelines")
@@ -48,11 +48,13 @@ def _keys(obj, prefix: str = "") -> Iterator[tuple[str, object]]:
 
 
 def remote_code_keys(path: str | Path) -> list[str]:
-    """The dotted keys of a JSON config that name custom code (``auto_map``, ``text_config.auto_map``)."""
+    """The dotted keys of a JSON config that name custom code (``auto_map``, ``text_config.auto_map``).
+    A file the package's JSON reader refuses (:func:`cleanmap_train.jsonl.read_json`: malformed,
+    nested too deep, not UTF-8) names none; :func:`check_model_directory` refuses such a config."""
     try:
-        data = json.loads(Path(path).read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
-        return []  # not a config; the loader that reads it reports the problem
+        data = read_json(path, max_bytes=MAX_CONFIG_BYTES)
+    except JsonlError:
+        return []
     return [k for k, _ in _keys(data) if k.rsplit(".", 1)[-1] in REMOTE_CODE_KEYS]
 
 
@@ -63,6 +65,9 @@ def check_model_directory(directory: str | Path) -> None:
         UntrustedModelError: ``"{file}: names custom code (key 'auto_map') ..."``,
         ``"{file}: pickled weights ..."`` or ``"{file}: N bytes, too large to check ..."`` (a config
         over :data:`MAX_CONFIG_BYTES`).
+        ModelDirectoryError: a config (:func:`is_config_file`) that the package's JSON reader
+        refuses, in its one line (``"{file}: not valid JSON (line 1: nested deeper than 100 ...)"``),
+        before a library's own parser meets it.
     """
     d = Path(directory)
     if not d.is_dir():
@@ -79,6 +84,11 @@ def check_model_directory(directory: str | Path) -> None:
                 raise UntrustedModelError(f"{p}: {size} bytes, too large to check for custom code (a config "
                                           f"holds at most {MAX_CONFIG_BYTES} bytes)")
         else:
+            if is_config_file(p):
+                try:
+                    read_json(p, max_bytes=MAX_CONFIG_BYTES)
+                except JsonlError as e:
+                    raise ModelDirectoryError(str(e)) from None
             keys = remote_code_keys(p)
             if keys:
                 raise UntrustedModelError(f"{p}: names custom code (key {keys[0]!r}); a model directory's own "
@@ -93,9 +103,9 @@ def check_transformers_config(path: Path) -> None:
     where ``from_pretrained`` would raise its own validation error deep in loading. A config of
     another ``model_type`` (this package's own, ``cleanmap_mllm``) is left to its loader."""
     try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
-        return  # the loader that reads it reports the problem
+        data = read_json(path, max_bytes=MAX_CONFIG_BYTES)
+    except JsonlError:
+        return  # check_model_directory or the loader that reads it reports the problem
     model_type = data.get("model_type") if isinstance(data, dict) else None
     if not isinstance(model_type, str):
         return
