@@ -54,12 +54,20 @@ def main(argv=None) -> int:
     from cleanmap_train.data.labels import label_confidences
     from cleanmap_train.data.synth import generate_dataset
     from cleanmap_train.evaluation.factor_table import factor_table, factor_table_markdown
-    from cleanmap_train.evaluation.linear_probe import PROBE_NAME
+    from cleanmap_train.evaluation.linear_probe import PROBE_NAME, ProbeFileError
     from cleanmap_train.evaluation.report import write_report_files
     from cleanmap_train.jsonl import read_jsonl
     from cleanmap_train.scoring import Scorer, ScoringConfig, score_dataset
-    from cleanmap_train.scoring.probe import probe_predictions
+    from cleanmap_train.scoring.probe import checked_probe, probe_predictions
 
+    probe_file = args.probe or args.model / PROBE_NAME
+    if args.probe is not None and not args.probe.is_file():
+        raise SystemExit(f"--probe {args.probe}: no such file")
+    if probe_file.is_file():
+        try:  # checked before the scoring pass, not after it
+            checked_probe(args.model, probe_file)
+        except ProbeFileError as e:
+            raise SystemExit(f"--probe {e}") from None
     args.out.mkdir(parents=True, exist_ok=True)
     base = ScoringConfig.for_directory(args.model, batch_size=args.batch_size, factors_set=args.factors_set,
                                        lane_clarity_logit=args.lane_clarity_logit)
@@ -86,7 +94,6 @@ def main(argv=None) -> int:
     main_route = base.lane_clarity_logit
     label_dpcs = label_confidences(data, factor_set=base.factor_keys, variant=base.variant)["dpcs"]
     ids = [str(i) for i in data.select_columns(["id"])["id"]]
-    probe_file = args.probe or args.model / PROBE_NAME
     probe = probe_predictions(args.model, probe_file, data) if probe_file.is_file() else None
     table = factor_table(routes[main_route], data, factor_keys=base.factor_keys, c_l_routes=routes,
                          label_dpcs=dict(zip(ids, label_dpcs.tolist(), strict=True)), probe=probe,

@@ -47,3 +47,66 @@ def test_factor_table_puts_the_probe_beside_the_model():
     assert e["at_or_above_probe"] is True and e["probe"]["n"] == 22
     md = factor_table_markdown(table)
     assert "linear probe SRCC (MAE)" in md and "| -1.00 (" in md
+
+
+def _probe_file(tmp_path, tensors: dict, train_rows: str = '{"blur_day": 3}'):
+    from safetensors.numpy import save_file
+
+    path = tmp_path / "linear_probe.safetensors"
+    save_file(tensors, str(path), metadata={"train_rows": train_rows})
+    return path
+
+
+GOOD = {"blur_day.coef": np.ones(5, np.float32), "blur_day.intercept_alpha": np.array([1.0, 10.0])}
+
+
+@pytest.mark.parametrize(("tensors", "train_rows", "says"), [
+    ({"blur_day.coef": np.ones(5, np.float32)}, '{}', "factor 'blur_day' lacks blur_day.coef or blur_day.intercept_alpha"),
+    ({**GOOD, "blur_day.coef": np.ones((5, 2), np.float32)}, '{}', "coef of shape (5, 2) and intercept_alpha of shape (2,)"),
+    ({**GOOD, "blur_day.coef": np.array([1, np.nan, 1, 1, 1], np.float32)}, '{}', "values that are not finite"),
+    ({**GOOD, "fog.coef": np.ones(4, np.float32), "fog.intercept_alpha": np.zeros(2)}, '{}',
+     "different widths [4, 5]"),
+    (GOOD, "[" * 100_000, "metadata train_rows is not valid JSON (nested deeper than 100"),
+    (GOOD, '{"blur_day": "many"}', "train_rows must map factors to row counts"),
+])
+def test_a_tampered_probe_file_is_one_line(tmp_path, tensors, train_rows, says):
+    from cleanmap_train.evaluation.linear_probe import ProbeFileError
+
+    path = _probe_file(tmp_path, tensors, train_rows)
+    with pytest.raises(ProbeFileError) as err:
+        LinearProbe.load(path)
+    assert str(err.value).startswith(f"{path}: ") and says in str(err.value) and "\n" not in str(err.value)
+
+
+def test_a_probe_file_that_is_no_safetensors_is_one_line(tmp_path):
+    from cleanmap_train.evaluation.linear_probe import ProbeFileError
+
+    path = tmp_path / "linear_probe.safetensors"
+    path.write_bytes(b"\xff" * 40)
+    with pytest.raises(ProbeFileError, match=r"linear_probe.safetensors: not a readable linear probe"):
+        LinearProbe.load(path)
+
+
+def test_factor_learning_refuses_a_tampered_probe_before_scoring(tmp_path, monkeypatch):
+    """eval/factor_learning.py --probe checks the file before the scoring pass (which is never reached)."""
+    import importlib.util
+    import sys
+    from pathlib import Path
+
+    import cleanmap_train.scoring as scoring
+
+    script = Path(__file__).resolve().parents[2] / "eval" / "factor_learning.py"
+    spec = importlib.util.spec_from_file_location("factor_learning", script)
+    mod = importlib.util.module_from_spec(spec)
+    monkeypatch.setitem(sys.modules, "factor_learning", mod)
+    spec.loader.exec_module(mod)
+
+    def no_scoring(*a, **k):
+        raise AssertionError("scored before the probe was checked")
+
+    monkeypatch.setattr(scoring, "score_dataset", no_scoring)
+    probe = _probe_file(tmp_path, {"blur_day.coef": np.ones(5, np.float32)})
+    (tmp_path / "model").mkdir()
+    (tmp_path / "model" / "config.json").write_text("{}")  # never opened: the probe fails first
+    with pytest.raises(SystemExit, match=r"--probe .*linear_probe.safetensors: factor 'blur_day' lacks"):
+        mod.main(["--model", str(tmp_path / "model"), "--probe", str(probe), "--out", str(tmp_path / "out")])
