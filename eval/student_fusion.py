@@ -27,11 +27,20 @@ RESULTS = REPO / "eval" / "results"
 DEFAULT_MAP = REPO / "fixtures" / "real_maps" / "lanelet2_karlsruhe" / "mapping_example.osm"
 
 
+#: The smallest render side a model reads (the MLLM's vision.image_size rule).
+MIN_IMAGE_SIZE = 8
+
+
 def teacher_image_size(teacher: Path) -> int:
     """The teacher's input side (its config.json ``vision.image_size``): the side images are rendered at."""
-    data = json.loads((teacher / "config.json").read_text())
-    size = (data.get("vision") or {}).get("image_size")
-    if not isinstance(size, int):
+    from cleanmap_train.config import read_json
+
+    try:
+        data = read_json(teacher / "config.json")
+    except ValueError as e:
+        raise SystemExit(str(e)) from None
+    size = (data.get("vision") or {}).get("image_size") if isinstance(data, dict) else None
+    if not isinstance(size, int) or isinstance(size, bool):
         raise SystemExit(f"{teacher}/config.json: no vision.image_size; pass --image-size")
     return size
 
@@ -50,20 +59,36 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--threads", type=int, default=1, help="torch / onnxruntime intra-op threads (default 1)")
     p.add_argument("--out", type=Path, default=RESULTS / "student_fusion.json", help="JSON output")
     args = p.parse_args(argv)
+    for flag, value, low in (("--n-link-areas", args.n_link_areas, 1), ("--maps-per-area", args.maps_per_area, 1),
+                             ("--images-per-map", args.images_per_map, 1), ("--threads", args.threads, 1)):
+        if value < low:
+            p.error(f"{flag} must be >= {low}, got {value}")
+    if args.image_size is not None and args.image_size < MIN_IMAGE_SIZE:
+        p.error(f"--image-size must be >= {MIN_IMAGE_SIZE} px, got {args.image_size}")
+    if any(s < 0 for s in args.seeds):
+        p.error(f"--seeds must be >= 0, got {' '.join(map(str, args.seeds))}")
+    for flag, d in [("--teacher", args.teacher)] + [("--student", d) for d in args.student]:
+        if not (d / "config.json").is_file():
+            p.error(f"{flag} {d}: not a model directory (no config.json)")
+    if not args.map.is_file():
+        p.error(f"--map {args.map}: no such map file")
 
     import torch
 
     torch.set_num_threads(args.threads)
+    from cleanmap_train.config import ConfigError
     from cleanmap_train.fusion.compare_sources import compare_sources, comparison_markdown
     from cleanmap_train.fusion.model_confidence import ModelConfidence
     from cleanmap_train.scoring import ScoringConfig, load_scorer
 
-    config = ScoringConfig.for_directory(args.teacher, batch_size=32)
     size = args.image_size or teacher_image_size(args.teacher)
-    sources = {"teacher": ModelConfidence(load_scorer(args.teacher, config=config, device="cpu"), size)}
-    for d in args.student:
-        name = f"student {d}"
-        sources[name] = ModelConfidence(load_scorer(d, config=config, device="cpu"), size)
+    try:  # a directory that cannot be opened (untrusted, malformed, unregistered): one line
+        config = ScoringConfig.for_directory(args.teacher, batch_size=32)
+        sources = {"teacher": ModelConfidence(load_scorer(args.teacher, config=config, device="cpu"), size)}
+        for d in args.student:
+            sources[f"student {d}"] = ModelConfidence(load_scorer(d, config=config, device="cpu"), size)
+    except (ConfigError, FileNotFoundError) as e:
+        raise SystemExit(f"student_fusion: {e}") from None
     print(f"{len(args.seeds)} seed(s) x {args.n_link_areas} link areas x {args.maps_per_area} traversals x "
           f"{args.images_per_map} images at {size} px, scored by {len(sources)} models ...", file=sys.stderr)
     t = time.perf_counter()
