@@ -221,6 +221,7 @@ def read_local_maps(path, frame: GeoFrame | None = None) -> LocalMapsFile:
     path = Path(path)
     data, ff = _load(path)
     groups: dict[tuple[str, str], dict] = defaultdict(lambda: {"n": [], "img": [], "meta": {}, "features": []})
+    area_of: dict[str, tuple[str, int]] = {}  # local map id -> (its link area, its first feature)
     arrays = []
     for i, f in enumerate(data["features"]):
         parts = _coords(path, i, f, ("LineString", "MultiPoint", "Point"))
@@ -228,7 +229,13 @@ def read_local_maps(path, frame: GeoFrame | None = None) -> LocalMapsFile:
         for key in ("link_area", "local_map_id"):
             if props.get(key) is None:
                 raise MapError(f"{path}: feature {i} has no {key!r} property")
-        g = groups[(str(props["link_area"]), str(props["local_map_id"]))]
+        area, mid = str(props["link_area"]), str(props["local_map_id"])
+        first_area, first = area_of.setdefault(mid, (area, i))
+        if first_area != area:  # one traversal fused into two areas would count its lanes twice
+            raise MapError(f"{path}: feature {i}: local map {mid} is in link area {area}, but feature {first} put it "
+                           f"in link area {first_area}; a local map belongs to one link area (give each part its "
+                           "own local_map_id)")
+        g = groups[(area, mid)]
         g["features"].append(i)
         meta = {}
         if "image_confidences" in props:

@@ -124,3 +124,16 @@ def test_errors_name_the_file_and_feature(tmp_path):
         read_lane_map(p)
     with pytest.raises(MapError, match="no lane lines"):
         read_lane_map(_collection(tmp_path, []))
+
+
+def test_a_local_map_split_across_two_link_areas_is_refused_naming_it(tmp_path):
+    """One traversal in two link areas would be fused into both (its lanes counted twice)."""
+    line = [[0.0, 0.0], [50.0, 0.0]]
+    split = _collection(tmp_path, [_feat(line, link_area="A", local_map_id="m7", confidence=5),
+                                   _feat(line, link_area="A", local_map_id="m8", confidence=5),
+                                   _feat(line, link_area="B", local_map_id="m7", confidence=5)],
+                        **{FRAME_MEMBER: {"origin": None}})
+    with pytest.raises(MapError) as err:
+        read_local_maps(split)
+    assert str(err.value) == (f"{split}: feature 2: local map m7 is in link area B, but feature 0 put it in link "
+                              "area A; a local map belongs to one link area (give each part its own local_map_id)")
