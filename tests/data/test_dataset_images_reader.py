@@ -158,3 +158,39 @@ def test_the_regular_file_reader_refuses_fifos_devices_and_links_out(tmp_path):
 
     with pytest.raises(FileTooLarge, match="secret: file of 6 bytes is larger than the 5 bytes read"):
         read_regular(tmp_path / "secret", max_bytes=5)
+
+
+@pytest.fixture()
+def no_hang():
+    """Fails the test (instead of hanging the suite) if a read blocks on a FIFO for 20 s."""
+    import signal
+
+    def timeout(signum, frame):
+        raise AssertionError("blocked on a FIFO")
+
+    old = signal.signal(signal.SIGALRM, timeout)
+    signal.alarm(20)
+    yield
+    signal.alarm(0)
+    signal.signal(signal.SIGALRM, old)
+
+
+def test_a_dataset_row_naming_a_fifo_is_refused_by_score_and_validate(tmp_path, no_hang):
+    from cleanmap_train.data.schema import validate_dataset
+    from cleanmap_train.scoring.inputs import UnreadableImage, open_inputs
+
+    ds_dir = bare_dataset(tmp_path / "ds", ["pipe.png"])
+    os.mkfifo(ds_dir / "pipe.png")  # nobody writes to it
+    inputs = open_inputs(ds_dir)
+    with pytest.raises(UnreadableImage, match=r"row 0 \(id 'r0'\): cannot read image: .*pipe.png: image is a FIFO"):
+        inputs.load(inputs[0])
+    problems = validate_dataset(datasets.load_from_disk(str(ds_dir)))
+    assert len(problems) == 1 and "is a FIFO (named pipe), not a regular file" in problems[0]
+
+
+def test_a_fifo_lines_file_is_refused_by_import_culane(tmp_path, no_hang):
+    from cleanmap_train.data.lane_importers import LaneLabelError, read_culane_lines
+
+    os.mkfifo(tmp_path / "00000.lines.txt")
+    with pytest.raises(LaneLabelError, match=r"00000.lines.txt: text file is a FIFO \(named pipe\), not a regular file"):
+        read_culane_lines(tmp_path / "00000.lines.txt")
