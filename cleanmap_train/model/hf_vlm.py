@@ -48,6 +48,7 @@ from .hf_vlm_inputs import (
     family_of,
 )
 from .hf_vlm_tiny import build_tiny_processor, fill_token_ids
+from .tied import embeddings_tied
 from .trust import check_model_directory
 
 __all__ = ["HFVLMModel", "write_untrained", "FAMILIES", "Family", "VLMCollator", "VLMImageTransform", "VLMPrompts",
@@ -181,7 +182,9 @@ class HFVLMModel(nn.Module):
         if cfg.train_vision:
             save += list(family_of(hf_model.config).vision_modules)
         lora = LoraConfig(r=cfg.lora.r, lora_alpha=cfg.lora.alpha, lora_dropout=cfg.lora.dropout,
-                          target_modules=rf"^{re.escape(name)}\..*\.({targets})$", modules_to_save=save or None)
+                          target_modules=rf"^{re.escape(name)}\..*\.({targets})$", modules_to_save=save or None,
+                          # a tied model's trained head and embedding stay one matrix
+                          ensure_weight_tying=embeddings_tied(hf_model) and bool(save))
         return get_peft_model(hf_model, lora)
 
     @classmethod

@@ -25,6 +25,8 @@ and ``"adapter": null``, and :meth:`CleanMapModel.from_pretrained` opens it with
 
 from __future__ import annotations
 
+import contextlib
+import re
 from pathlib import Path
 from typing import Literal
 
@@ -37,14 +39,18 @@ from PIL import Image
 from safetensors import SafetensorError
 from safetensors.torch import load_file, save_file
 from torch import nn
+from torch.nn import functional as F
 from transformers import AutoConfig, AutoModelForCausalLM
+from transformers.modeling_outputs import CausalLMOutputWithPast
 
 from .. import atomic
 from ..config import read_json
 from ..paths import PathOutsideRoot, inside
 from .configs import CleanMapConfig, architecture_mismatches, config_from_dict
+from .packaged_llm import converted_llm
 from .projector import LinearProjector
-from .template import PromptTokenizer, load_tokenizer, prompt_segments
+from .template import IGNORE_INDEX, PromptTokenizer, load_tokenizer, prompt_segments
+from .tied import check_tied_embeddings, embeddings_tied, untied_state
 from .trust import ModelDirectoryError, check_model_directory
 from .vision import (
     ImageTransform,
@@ -73,27 +79,61 @@ def _check_loading_info(info: dict, source: str) -> None:
         raise ValueError(f"{source}: weights do not match the model ({detail})")
 
 
+def llm_source(cfg: CleanMapConfig) -> str | Path | None:
+    """Where the pretrained LLM's weights (and an ``llm`` tokenizer) are read from: the package's
+    converted directory (``llm.pretrained_package``, :mod:`.packaged_llm`) or ``llm.name_or_path``."""
+    if cfg.llm.pretrained_package:
+        return converted_llm(cfg.llm.pretrained_package, cfg.llm.config).directory
+    return cfg.llm.name_or_path
+
+
+_LAYER_KEY = re.compile(r"(?:^|\.)layers\.(\d+)\.")
+
+
+@contextlib.contextmanager
+def _transformers_quiet(quiet: bool):
+    from transformers.utils import logging as hf_logging
+
+    before = hf_logging.get_verbosity()
+    if quiet:
+        hf_logging.set_verbosity_error()
+    try:
+        yield
+    finally:
+        hf_logging.set_verbosity(before)
+
+
 def build_llm(cfg: CleanMapConfig, init: Init, source: str | Path | None = None) -> nn.Module:
-    """The base causal LM: random from ``llm.config`` or a strict load from ``source``/``name_or_path``."""
+    """The base causal LM: random from ``llm.config`` or a strict load from ``source`` (else
+    ``llm.pretrained_package`` / ``llm.name_or_path``). ``llm.num_layers`` keeps the first decoder
+    layers: the later ones are not loaded (and are the only keys a strict load may leave unused).
+    A model with tied embeddings is checked to hold one matrix for both after loading."""
     dtype = torch_dtype(cfg.llm.dtype)
+    layers = {} if cfg.llm.num_layers is None else {"num_hidden_layers": cfg.llm.num_layers}
     if init == "random":
-        hf_cfg = AutoConfig.for_model(**cfg.llm.config)
+        hf_cfg = AutoConfig.for_model(**dict(cfg.llm.config, **layers))
         return AutoModelForCausalLM.from_config(hf_cfg, dtype=dtype, attn_implementation=cfg.llm.attn_implementation)
-    source = source or cfg.llm.name_or_path
+    source = source or llm_source(cfg)
     if not source:
-        raise ValueError("init='pretrained' needs llm.name_or_path (a local directory or hub id); "
-                         "use init='random' for an explicitly random LLM")
+        raise ValueError("init='pretrained' needs llm.name_or_path (a local directory or hub id) or "
+                         "llm.pretrained_package; use init='random' for an explicitly random LLM")
     if Path(source).is_dir():
         check_model_directory(source)
-    # never the directory's own Python, never a pickle
-    model, info = AutoModelForCausalLM.from_pretrained(
-        str(source), dtype=dtype, attn_implementation=cfg.llm.attn_implementation, output_loading_info=True,
-        trust_remote_code=False, use_safetensors=True)
+    # never the directory's own Python, never a pickle; the layers left out are checked below,
+    # not listed by transformers' own load report
+    with _transformers_quiet(bool(layers)):
+        model, info = AutoModelForCausalLM.from_pretrained(
+            str(source), dtype=dtype, attn_implementation=cfg.llm.attn_implementation, output_loading_info=True,
+            trust_remote_code=False, use_safetensors=True, **layers)
+    if layers:  # the layers past num_layers are in the file but not in the model
+        info = dict(info, unexpected_keys=[k for k in info.get("unexpected_keys") or ()
+                                           if not ((m := _LAYER_KEY.search(k)) and int(m.group(1)) >= cfg.llm.num_layers)])
     _check_loading_info(info, f"llm {source}")
-    for key, want in cfg.llm.config.items():
+    for key, want in dict(cfg.llm.config, **layers).items():
         got = getattr(model.config, key, None)
         if got != want:
             raise ValueError(f"llm {source}: config {key} is {got!r} but the architecture says {want!r}")
+    check_tied_embeddings(model, f"llm {source}")
     return model
 
 
@@ -164,7 +204,9 @@ class CleanMapModel(nn.Module):
             peft_cfg = PeftLoraConfig(r=lora.r, lora_alpha=lora.alpha, lora_dropout=lora.dropout,
                                       target_modules=list(lora.target_modules),
                                       modules_to_save=list(lora.modules_to_save) or None,
-                                      bias="none", task_type="CAUSAL_LM")
+                                      bias="none", task_type="CAUSAL_LM",
+                                      # a tied LLM's trained embedding and head stay one matrix
+                                      ensure_weight_tying=embeddings_tied(llm_base) and bool(lora.modules_to_save))
             self.llm = get_peft_model(llm_base, peft_cfg)
         else:
             self.llm = PeftModel.from_pretrained(llm_base, str(adapter_dir), is_trainable=trainable,
@@ -225,7 +267,7 @@ class CleanMapModel(nn.Module):
             return cls.from_pretrained(cfg.init_from, trainable=True, architecture=cfg)
         tower = create_tower(cfg.vision, pretrained=init != "random")
         llm = build_llm(cfg, "random" if init == "pretrained_tower" else init)
-        tokenizer = load_tokenizer(cfg.template, cfg.llm.name_or_path)
+        tokenizer = load_tokenizer(cfg.template, llm_source(cfg) if cfg.template.tokenizer == "llm" else None)
         return cls(cfg, init, tower, llm, tokenizer)
 
     def save_pretrained(self, directory: str | Path, include_base: bool = False) -> Path:
@@ -256,7 +298,7 @@ class CleanMapModel(nn.Module):
             base = self.base_llm
             (d / "llm_base").mkdir(exist_ok=True)
             base.config.save_pretrained(str(d / "llm_base"))
-            save_file(_plain(base_state_dict(base)), str(d / "llm_base" / "model.safetensors"),
+            save_file(_plain(untied_state(base_state_dict(base), base)), str(d / "llm_base" / "model.safetensors"),
                       metadata={"format": "pt"})
         self.tokenizer.save_pretrained(str(d / "tokenizer"))
         data = self.config.to_dict()
@@ -423,14 +465,32 @@ class CleanMapModel(nn.Module):
                 labels: torch.Tensor | None = None, position_ids: torch.Tensor | None = None,
                 image_embeds: torch.Tensor | None = None, vision_tokens: torch.Tensor | None = None,
                 **llm_kwargs):
-        """Teacher-forced pass; returns the transformers ``CausalLMOutputWithPast`` (``.loss`` when
-        ``labels`` are given: cross-entropy over the answer + EOS tokens only). Give
+        """Teacher-forced pass; returns the transformers ``CausalLMOutputWithPast``. Give
         ``pixel_values`` (B, 3, S, S), a training feature cache's ``vision_tokens`` (B, N, C) or
-        precomputed ``image_embeds`` (B, N_img, D)."""
+        precomputed ``image_embeds`` (B, N_img, D).
+
+        With ``labels``, ``.loss`` is the cross-entropy over the answer + EOS tokens only, and the
+        LM head runs only where a label is (``.logits``: (T, V) for those T tokens, in row-major
+        order): a real LLM's vocabulary (SmolLM2: 49,152) over every position of a batch costs more
+        than several decoder layers. ``num_items_in_batch`` divides the summed loss instead of
+        the batch's own token count (a batch split over processes, transformers' convention).
+        Without labels: the LLM's own output (``logits`` (B, L, V), or ``logits_to_keep``)."""
         embeds = self.embed_inputs(input_ids, image_mask, pixel_values=pixel_values, image_embeds=image_embeds,
                                    vision_tokens=vision_tokens)
-        return self.llm(inputs_embeds=embeds, attention_mask=attention_mask, position_ids=position_ids,
-                        labels=labels, **llm_kwargs)
+        if labels is None:
+            return self.llm(inputs_embeds=embeds, attention_mask=attention_mask, position_ids=position_ids,
+                            **llm_kwargs)
+        items = llm_kwargs.pop("num_items_in_batch", None)
+        base = self.base_llm
+        hidden = base.get_decoder()(inputs_embeds=embeds, attention_mask=attention_mask, position_ids=position_ids,
+                                    use_cache=False, **llm_kwargs).last_hidden_state
+        target = labels[:, 1:].to(hidden.device)  # the token at t + 1 is read from position t
+        labelled = target != IGNORE_INDEX
+        logits = base.get_output_embeddings()(hidden[:, :-1][labelled]).float()
+        loss = F.cross_entropy(logits, target[labelled], reduction="sum")
+        count = labelled.sum() if items is None else items
+        return CausalLMOutputWithPast(loss=loss / torch.as_tensor(count, device=loss.device).clamp(min=1),
+                                      logits=logits)
 
     def trainable_parameter_names(self) -> list[str]:
         return [n for n, p in self.named_parameters() if p.requires_grad]

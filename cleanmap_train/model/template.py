@@ -97,7 +97,8 @@ def load_tokenizer(template: TemplateConfig, llm_name_or_path: str | None,
 
 @dataclass(frozen=True)
 class PromptTokens:
-    """Token ids of one prompt: ``prefix`` starts with the single BOS; image slots go between."""
+    """Token ids of one prompt: ``prefix`` starts with the single BOS (unless the template's own
+    text starts the sequence, ``add_bos: false``); image slots go between."""
 
     prefix: list[int]
     suffix: list[int]
@@ -124,13 +125,14 @@ class PromptTokenizer:
 
     def _ids(self, text: str) -> list[int]:
         ids = self.tokenizer(text, add_special_tokens=False)["input_ids"]
-        if self.tokenizer.bos_token_id in ids:
+        if self.template.add_bos and self.tokenizer.bos_token_id in ids:
             raise ValueError(f"text {text!r} tokenises to a BOS token; only one BOS may start a sequence")
         return list(ids)
 
     def prompt_tokens(self, instruction: str) -> PromptTokens:
         prefix, suffix = prompt_segments(self.template, instruction)
-        return PromptTokens([self.tokenizer.bos_token_id] + self._ids(prefix), self._ids(suffix))
+        bos = [self.tokenizer.bos_token_id] if self.template.add_bos else []
+        return PromptTokens(bos + self._ids(prefix), self._ids(suffix))
 
     def answer_ids(self, answer: str) -> list[int]:
         """Token ids of an answer without EOS (``"10"`` -> ids of "1", "0" with the tiny tokenizer)."""

@@ -32,6 +32,7 @@ from pathlib import Path
 import numpy as np
 import torch
 from PIL import Image
+from safetensors import SafetensorError
 
 from .. import atomic
 from ..config import to_dict
@@ -113,7 +114,11 @@ def _write_and_verify(src: Path, out: Path, write, reference, parity_cfg: Scorin
     probe batch in float32 and compare with ``reference``; move it to ``out`` only if it passes."""
     tmp = _fresh_tmp(out)
     try:
-        write(tmp)
+        try:
+            write(tmp)
+        except (RuntimeError, ValueError, SafetensorError) as e:  # a writer's refusal (safetensors, transformers)
+            text = " ".join(str(e).split()) or type(e).__name__
+            raise ExportError(f"{out}: cannot write the export of {src}: {text[:300]}; nothing was written") from None
         report["weights"] = _check_self_contained(tmp, needs_tokenizer=needs_tokenizer)
         exported = _probe_distributions(load_scorer(tmp, parity_cfg, device=device, unverified_export=True), images)
         deltas = {k: float(np.abs(exported[0][k] - reference[0][k]).max()) for k in reference[0]}

@@ -31,6 +31,8 @@ from pathlib import Path
 
 from safetensors.torch import load_file
 
+from ..model.tied import shared_keys
+
 CHECKPOINT_RE = re.compile(r"^checkpoint-(\d+)$")
 STATE_NAME = "trainer_state.json"
 #: accelerate's state files that a resume reads with ``torch.load`` (``random_states_<process>.pkl``
@@ -178,7 +180,8 @@ def make_state_hooks(accelerator):
     def save_hook(models, weights, output_dir):
         for i, (model, state) in enumerate(zip(models, weights, strict=False)):
             frozen = frozen_parameter_names(model)
-            weights[i] = {k: v for k, v in state.items() if k not in frozen}
+            copies = shared_keys(state)  # a tied head: one copy on disk, filled again by its first key
+            weights[i] = {k: v for k, v in state.items() if k not in frozen and k not in copies}
 
     def load_hook(models, input_dir):
         for i, model in enumerate(list(models)):
@@ -192,7 +195,10 @@ def make_state_hooks(accelerator):
             state = load_file(str(path), device="cpu" if device.type == "cpu" else str(device))
             result = model.load_state_dict(state, strict=False)
             frozen = frozen_parameter_names(model)
-            missing = [k for k in result.missing_keys if k not in frozen]
+            copies = shared_keys(model.state_dict())
+            # a copy of a tied tensor comes with its first key (loaded, or frozen and not stored)
+            missing = [k for k in result.missing_keys if k not in frozen and copies.get(k, k) not in frozen
+                       and copies.get(k) not in state]
             if missing or result.unexpected_keys:
                 raise ValueError(f"{path}: checkpoint does not match the model "
                                  f"(missing {missing[:8]}, unexpected {list(result.unexpected_keys)[:8]})")

@@ -41,7 +41,6 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
-import torch.nn.functional as F
 from accelerate.utils import DistributedType
 
 from .. import confidence
@@ -55,15 +54,6 @@ from ..scoring.settings import ScoringConfig
 
 #: The two readings of C_L the held-out metrics report (``ScoringConfig.lane_clarity_logit``).
 CLARITY_ROUTES: tuple[str, ...] = ("raw", "log_odds")
-
-
-def sequence_log_likelihood(logits: torch.Tensor, labels: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """(B, L, V) logits, (B, L) labels -> (sum of log p over labelled tokens (B,), token counts (B,))."""
-    logp = F.log_softmax(logits[:, :-1].float(), dim=-1)
-    target = labels[:, 1:]
-    mask = target != IGNORE_INDEX
-    picked = logp.gather(-1, target.clamp(min=0).unsqueeze(-1)).squeeze(-1)
-    return (picked * mask).sum(-1), mask.sum(-1)
 
 
 def _shard(n: int, accelerator) -> list[int]:
@@ -86,10 +76,11 @@ def heldout_loss(net, prompt_tokenizer: PromptTokenizer, dataset, batch_size: in
         weight = torch.tensor([1.0 if i >= 0 else 0.0 for i in chunk], dtype=torch.float64, device=device)
         pixels = torch.stack([it["pixel_values"] for it in items]).to(device)
         batch = prompt_tokenizer.batch([it["prompt"] for it in items], [it["answer"] for it in items])
-        out = net(pixel_values=pixels, **{k: v.to(device) for k, v in batch.items()})
-        ll, n_tok = sequence_log_likelihood(out.logits, batch["labels"].to(device))
-        sums[0] -= (weight * ll.double()).sum()
-        sums[1] += (weight * n_tok.double()).sum()
+        batch["labels"][weight.cpu() == 0] = IGNORE_INDEX  # a padding row counts nothing
+        # the summed negative log-likelihood of the answer tokens (the LM head only where they are)
+        out = net(pixel_values=pixels, **{k: v.to(device) for k, v in batch.items()}, num_items_in_batch=1)
+        sums[0] += out.loss.double()
+        sums[1] += (batch["labels"][:, 1:] != IGNORE_INDEX).sum()
     sums = accelerator.reduce(sums, reduction="sum")
     return float(sums[0] / sums[1].clamp(min=1))
 
