@@ -60,7 +60,7 @@ def test_student_and_model_load_the_same_way(tmp_path):
     with pytest.raises(ConfigError) as e:
         load_architecture("no_such_arch")
     assert str(e.value) == ("architecture 'no_such_arch': neither a file nor a known name "
-                            "(known: paper, tiny, tiny_conv, tiny_cpu, tiny_cpu_random_tower)")
+                            "(known: paper, smollm2_cpu, tiny, tiny_conv, tiny_cpu, tiny_cpu_random_tower)")
     broken = tmp_path / "broken.json"
     broken.write_text("{")
     with pytest.raises(ConfigError, match=r"broken\.json: not a valid architecture file"):
