@@ -2,8 +2,10 @@
 
     python eval/bench_scoring.py                       # tiny + paper_layout random-weight models, CPU
     python eval/bench_scoring.py --models tiny --images 8 --repeats 5
+    python eval/bench_scoring.py --models smollm2_135m   # the real 30-layer SmolLM2-135M (pretrained)
 
-For each model (random weights: speed does not depend on training) and the same batch of real
+For each model (random weights, speed does not depend on training; ``smollm2_135m`` with its real
+weights, so that the answers (a) parses are a real LLM's) and the same batch of real
 road photos (``fixtures/real_images``, pre-transformed to pixel values once, so decoding is not
 timed), all 12 prompts (11 factors + lane clarity) are scored three ways:
 
@@ -38,12 +40,15 @@ from pathlib import Path
 import torch
 
 REPO = Path(__file__).resolve().parents[1]
-#: Architectures timed: a shipped name plus dotted overrides (random weights), and the default
-#: images per batch / timed repeats (the larger model gets fewer: a CPU minute per method run).
+#: Architectures timed: a shipped name plus dotted overrides (random weights unless the model is
+#: in PRETRAINED), and the default images per batch / timed repeats (the larger models get fewer:
+#: a CPU minute per method run).
 MODELS = {
     "tiny": ("tiny", {}, 8, 3),
     # the architecture the CPU recipe trains (recipes/tiny_cpu.yaml): conv tower at 128 px, LLM width 128
     "tiny_cpu": ("tiny_cpu", {}, 8, 3),
+    # a real LLM: SmolLM2-135M-Instruct from its package, all 30 layers (recipes/smollm2_cpu.yaml keeps fewer)
+    "smollm2_135m": ("smollm2_cpu", {"llm.num_layers": 30}, 4, 1),
     # the paper's token layout (448 px -> 1024 patches -> 256 merged image tokens, so the shared
     # prefix outweighs each prompt's suffix as with EVA-g + LLaMA-2-7B) on a CPU-sized LLM
     "paper_layout": ("tiny", {"vision.image_size": 448, "vision.timm_kwargs": {"img_size": 448},
@@ -54,9 +59,14 @@ MODELS = {
 }
 
 
+#: Models built with their real pretrained weights (both halves from their packages), not random.
+PRETRAINED = {"smollm2_135m"}
+
+
 def parse_args(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--models", nargs="+", default=list(MODELS), choices=list(MODELS))
+    p.add_argument("--models", nargs="+", default=[m for m in MODELS if m not in PRETRAINED], choices=list(MODELS),
+                   help="models to time (default: the random-weight ones; smollm2_135m loads SmolLM2 from its package)")
     p.add_argument("--images", type=int, default=None,
                    help="images per batch, real photos from fixtures/ (default: per model, 8 tiny / 2 paper_layout)")
     p.add_argument("--repeats", type=int, default=None, help="timed runs after the warm-up (default: per model)")
@@ -103,7 +113,8 @@ def bench_model(name: str, images, repeats: int) -> dict:
 
     arch, overrides = MODELS[name][:2]
     torch.manual_seed(0)
-    model = CleanMapModel.from_config(load_architecture(arch, overrides=overrides or None), init="random").eval()
+    init = "pretrained" if name in PRETRAINED else "random"
+    model = CleanMapModel.from_config(load_architecture(arch, overrides=overrides or None), init=init).eval()
     scorer = Scorer(model, ScoringConfig(batch_size=len(images), device="cpu"))
     px = scorer.pixel_values(images)
     prompts = [FACTORS[k].prompt for k in PROMPT_ORDER] + [LANE_CLARITY_PROMPT]
@@ -131,7 +142,7 @@ def bench_model(name: str, images, repeats: int) -> dict:
         floor["suffix_pass"] = timed(lambda: scorer.packed_pass(scorer.prefix_pass(embeds), n), repeats) - floor["prefix_pass"]
     floor_total = sum(floor.values())
     return {
-        "model": name, "architecture": arch, "overrides": overrides,
+        "model": name, "architecture": arch, "overrides": overrides, "init": init,
         "parameters_m": round(sum(p.numel() for p in model.parameters()) / 1e6, 2),
         "image_tokens": model.num_image_tokens, "prefix_tokens": len(scorer.prefix_ids) + model.num_image_tokens,
         "packed_tokens": scorer.packed.length,
@@ -177,7 +188,8 @@ def main(argv=None) -> int:
     report = {
         "data": "real road photos from fixtures/real_images (pixel values computed once, decoding not timed): "
                 + "; ".join(f"{m}: {ids}" for m, ids in used.items()),
-        "note": f"random-weight models; {args.clock} seconds on this machine ({torch.get_num_threads()} torch "
+        "note": f"random-weight models except {sorted(PRETRAINED & set(args.models)) or 'none'} (pretrained "
+                f"from their packages); {args.clock} seconds on this machine ({torch.get_num_threads()} torch "
                 "thread(s)), not the paper's",
         "clock": args.clock,
         "machine": {"platform": platform.platform(), "processor": platform.processor(),

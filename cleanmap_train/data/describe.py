@@ -14,7 +14,8 @@ from ..factors import VISIBILITY_KEY
 from .scenes import SceneParams
 
 _NUMBERS = {2: "two", 3: "three", 4: "four", 5: "five", 6: "six"}
-_CONDITION_TEXT = {
+#: How a description names each capture condition (the phrase :func:`named_conditions` looks for).
+CONDITION_TEXT = {
     "clear_day": "in clear daytime weather",
     "glare": "in bright sunshine with strong glare",
     "dusk": "at dusk",
@@ -28,6 +29,13 @@ _CONDITION_TEXT = {
 _FACTOR_ORDER = ("fog", "rain", "snow", "sandstorm", "illumination", "blur_day", "blur_night", "blur_streetlight",
                  "occlusion", "degradation")
 _ILLUMINATION_TEXT = {"over_exposure": "glare and over-exposure", "shadows": "hard shadows", "darkness": "darkness"}
+
+
+def named_conditions(text: str) -> list[str]:
+    """The capture conditions whose phrase (:data:`CONDITION_TEXT`) a description contains, in the
+    order of :data:`CONDITION_TEXT`: what a generated description says about the light and weather."""
+    low = " ".join(text.lower().split())
+    return [c for c, phrase in CONDITION_TEXT.items() if phrase in low]
 
 
 def severity_word(score: int) -> str:
@@ -81,7 +89,7 @@ def _effect(key: str, v: int, condition: str, illumination_mode: str | None) -> 
 def describe_conditions(subject: str, condition: str | None, labels: Mapping[str, int | None], *,
                         illumination_mode: str | None = None) -> str:
     """``subject`` ("A road photo") + the condition, what lowers lane visibility, and the visibility."""
-    where = _CONDITION_TEXT.get(condition, f"in {condition.replace('_', ' ')} conditions") if condition else ""
+    where = CONDITION_TEXT.get(condition, f"in {condition.replace('_', ' ')} conditions") if condition else ""
     text = f"{subject} {where}".rstrip() + "."
     return text + _conditions_text(condition, labels, illumination_mode)
 
@@ -108,6 +116,6 @@ def describe_scene(params: SceneParams, condition: str, labels: Mapping[str, int
     p = params
     shape = "curved" if p.curved else "straight"
     lanes = _NUMBERS.get(p.n_lanes, str(p.n_lanes))
-    where = _CONDITION_TEXT.get(condition, f"in {condition.replace('_', ' ')} conditions")
+    where = CONDITION_TEXT.get(condition, f"in {condition.replace('_', ' ')} conditions")
     text = f"A {shape} {lanes}-lane road {where}, with {_markings(p)}."
     return text + _conditions_text(condition, labels, illumination_mode)

@@ -19,6 +19,7 @@ import re
 import torch
 
 from .candidates import SCORE_ANSWERS, CandidateTree, answer_sequences
+from .describe import generate_answers
 
 _NUMBER = re.compile(r"-?\d+")
 
@@ -69,18 +70,11 @@ def first_token_logits(model, pixel_values: torch.Tensor, instruction: str,
     return _answer_position_logits(model, pixel_values, instruction)[:, first]
 
 
-@torch.inference_mode()
 def generate_and_parse(model, pixel_values: torch.Tensor, instruction: str,
                        max_new_tokens: int = 4) -> list[int | None]:
     """Greedy-decode the answer and parse the first integer in 0..10 (None when there is none)."""
-    b = pixel_values.shape[0]
-    batch = model.build_inputs(pixel_values, [instruction] * b)
-    tok = model.tokenizer
-    ids = model.llm.generate(inputs_embeds=batch["inputs_embeds"], attention_mask=batch["attention_mask"],
-                             max_new_tokens=max_new_tokens, do_sample=False, num_beams=1,
-                             eos_token_id=tok.eos_token_id, pad_token_id=tok.pad_token_id)
     parsed = []
-    for text in tok.batch_decode(ids, skip_special_tokens=True):
+    for text in generate_answers(model, pixel_values, instruction, max_new_tokens):
         m = _NUMBER.search(text)
         value = int(m.group()) if m else None
         parsed.append(value if value is not None and 0 <= value <= 10 else None)
