@@ -143,8 +143,9 @@ def run(args) -> int:
         raise UsageError(str(e)) from None
     if state.is_main_process:
         who = f"process 0 of {state.num_processes} " if state.num_processes > 1 else ""
-        print(f"{who}scored {summary.scored} images ({summary.errors} unreadable, {summary.skipped} already written) "
-              f"of {summary.total} in {args.images} -> {summary.out} ({summary.rows_in_file} rows)")
+        print(f"{who}scored {summary.scored} images ({summary.errors} unreadable, {summary.skipped} already written"
+              f"{retried_note(summary)}) of {summary.total} in {args.images} -> {summary.out} "
+              f"({summary.rows_in_file} rows)")
         if summary.duplicate_ids:
             print(duplicates_warning(args.out, summary.duplicate_ids, summary.duplicate_examples), file=sys.stderr)
     return 0
@@ -166,10 +167,17 @@ def run_processes(args, config, processes: int) -> int:
     except (InputError, OutputError, OutputRefused) as e:
         raise UsageError(str(e)) from None
     print(f"{processes} processes scored {summary.scored} images ({summary.errors} unreadable, {summary.skipped} "
-          f"already written) of {summary.total} in {args.images} -> {summary.out} ({summary.rows_in_file} rows)")
+          f"already written{retried_note(summary)}) of {summary.total} in {args.images} -> {summary.out} "
+          f"({summary.rows_in_file} rows)")
     if summary.duplicate_ids:
         print(duplicates_warning(args.out, summary.duplicate_ids, summary.duplicate_examples), file=sys.stderr)
     return 0
+
+
+def retried_note(summary) -> str:
+    """``", 3 error rows tried again"`` when the run scored ids whose earlier rows were errors."""
+    n = getattr(summary, "retried", 0)
+    return f", {n} error row{'s' if n != 1 else ''} tried again" if n else ""
 
 
 def duplicates_warning(out: Path, count: int, examples: tuple[str, ...]) -> str:

@@ -44,7 +44,7 @@ import io
 from pathlib import Path
 
 import numpy as np
-from PIL import Image
+from PIL import Image, UnidentifiedImageError
 
 from ..paths import PathOutsideRoot, inside, open_regular, read_regular
 
@@ -205,13 +205,17 @@ def load_image(source, where: str | None = None, *, mode: str = "RGB", max_side:
         source = io.BytesIO(bytes(source))
     elif not isinstance(source, (str, Path)):
         raise ImageDecodeError(f"{where}: cannot read image: no image data (got {type(source).__name__})")
+    path = source if isinstance(source, (str, Path)) else None
     try:
-        if isinstance(source, (str, Path)):
-            source = open_regular(source, what="image")
+        if path is not None:  # a regular file only: a FIFO or a device is refused, never waited on
+            source = open_regular(path, what="image")
         with source, Image.open(source) as im:
             return _decode(im, where, mode, max_side)
     except ImageDecodeError:
         raise
+    except UnidentifiedImageError:  # PIL names an opened file by its descriptor; name it by its path
+        what = repr(str(path)) if path is not None else "(the image bytes)"
+        raise ImageDecodeError(f"{where}: cannot read image: cannot identify image file {what}") from None
     except Exception as e:  # noqa: BLE001 - PIL raises many types (OSError, SyntaxError, ...) for corrupt data
         raise ImageDecodeError(f"{where}: cannot read image: {e}") from None
 

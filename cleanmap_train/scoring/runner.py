@@ -8,6 +8,8 @@ On top of :mod:`.inputs` and :mod:`.writer`:
 * ids already written to ``out_file`` (or its shard journals) are skipped, so a killed run
   resumes where it stopped and no id is written twice; ids that an existing file already holds
   more than once are reported in the summary (:func:`.writer.repair_output` keeps the first);
+  an id whose only row is an error row is scored again (``retried`` in the summary), and its new
+  row takes the error row's place;
 * an image that cannot be decoded becomes ``{"id": ..., "error": "<file>: ..."}`` and the run
   goes on;
 * started as n processes (``accelerate launch`` on GPUs, ``torchrun`` on CPUs), process i scores
@@ -49,6 +51,8 @@ class ScoreSummary:
     #: seconds from the first image scored to the merged output (the model's loading and, with
     #: several processes, their start-up not included; the slowest process's)
     seconds: float | None = None
+    #: ids of this share whose earlier rows were error rows, tried again (counted in scored / errors)
+    retried: int = 0
 
     def to_dict(self) -> dict:
         return dict(self.__dict__)
@@ -84,20 +88,22 @@ def score_dataset(scorer, source, out_file: str | Path, *, progress: bool = True
             raise OutputError(f"{out}: rows were written with factors {list(found.factor_keys)}, this run scores "
                               f"{list(wanted)}; use the same --factors-set or another --out")
         share = [item for k, item in enumerate(inputs) if k % state.num_processes == state.process_index]
-        todo = [item for item in share if item.id not in found.ids]
+        todo = [item for item in share if item.id not in found.ids or item.id in found.error_ids]
+        retried = sum(item.id in found.error_ids for item in todo)
         t0 = time.perf_counter()
         scored, errors = _score_into(scorer, inputs, todo, journal_path(out, state.process_index, state.num_processes),
                                      progress=progress and state.is_main_process, num_workers=num_workers)
         state.wait_for_everyone()
         rows_in_file, duplicates = None, found.duplicates
         if state.is_main_process:
-            merged = merge_shards(out)
+            # retried rows were appended beside their error rows: one row per id again
+            merged = merge_shards(out, rewrite=bool(found.error_ids))
             rows_in_file = merged["rows"]
             if merged["merged_shards"]:  # the merge rewrote the file, one row per id
                 duplicates = ()
     state.wait_for_everyone()
     return ScoreSummary(str(out), len(inputs), len(share) - len(todo), scored, errors, rows_in_file,
-                        len(duplicates), duplicates[:5], round(time.perf_counter() - t0, 3))
+                        len(duplicates), duplicates[:5], round(time.perf_counter() - t0, 3), retried)
 
 
 class _Decoded:

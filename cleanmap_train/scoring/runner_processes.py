@@ -70,7 +70,8 @@ def score_in_processes(model_dir: str | Path, images: str | Path, out_file: str 
     main = got[0]
     return ScoreSummary(main["out"], main["total"], sum(r["skipped"] for r in got), sum(r["scored"] for r in got),
                         sum(r["errors"] for r in got), main["rows_in_file"], main["duplicate_ids"],
-                        tuple(main["duplicate_examples"]), max(r["seconds"] for r in got))
+                        tuple(main["duplicate_examples"]), max(r["seconds"] for r in got),
+                        sum(r.get("retried", 0) for r in got))
 
 
 def _main(argv: list[str]) -> int:

@@ -5,8 +5,11 @@ keeps every finished batch; at most the one line being written is cut short, and
 (and its image scored again) on the next start. A re-run reads the ids already written (the
 output file and any shard journals) and skips them, so no id is ever written twice (the runner
 holds the output's lock, :mod:`cleanmap_train.locks`, so no second run writes beside it).
-A file that holds an id more than once (written before that lock, or concatenated by hand) is
-reported by :func:`scan_output_ids` and rewritten with one row per id by :func:`repair_output`.
+An id whose only rows are error rows (an image that could not be read, a path refused) is not
+done: a re-run scores it again (the image may be readable now, or its path allowed) and the
+output keeps the row of the last try, in place of the error row. A file that holds an id more
+than once (written before that lock, or concatenated by hand) is reported by
+:func:`scan_output_ids` and rewritten with one row per id by :func:`repair_output`.
 Both read only score rows (:func:`not_a_score_row`): a file of some other kind on the same path
 (a ratings file with the same ids) is an :class:`OutputError` naming the file and its first row that
 is no score row, and is neither skipped as written nor appended to.
@@ -149,24 +152,31 @@ class OutputIds:
     duplicates: tuple[str, ...]
     #: rows beyond the first of each id
     extra_rows: int
+    #: ids whose only rows are error rows (scored again by a re-run)
+    error_ids: frozenset[str] = frozenset()
 
 
 def scan_output_ids(out: str | Path) -> OutputIds:
     """The ids already written for ``out`` (its own rows plus every shard journal's), with
     the ids written more than once."""
     ids: set[str] = set()
+    scored: set[str] = set()
     repeated: dict[str, None] = {}
     extra = 0
     factor_keys = None
     for rows in [_score_rows(out), *(_score_rows(s, _numbered_jsonl) for s in shard_paths(out))]:
         for row in rows:
-            if row["id"] in ids:
+            ok = row.get("error") is None
+            # a retry of an error row is no repeat; a second row of a scored id is
+            if row["id"] in scored or (row["id"] in ids and not ok):
                 repeated[row["id"]] = None
                 extra += 1
             ids.add(row["id"])
+            if ok:
+                scored.add(row["id"])
             if factor_keys is None and isinstance(row.get("factors"), dict):
                 factor_keys = tuple(sorted(row["factors"]))
-    return OutputIds(ids, factor_keys, tuple(repeated), extra)
+    return OutputIds(ids, factor_keys, tuple(repeated), extra, frozenset(ids - scored))
 
 
 def scan_output(out: str | Path) -> tuple[set[str], tuple[str, ...] | None]:
@@ -269,30 +279,37 @@ def write_rows(rows: list[dict], path: str | Path) -> None:
 
 
 def _rewrite_first_per_id(out: Path, shards: list[Path]) -> dict:
-    """Write the rows of ``out`` and then of ``shards`` into ``out``, the first row of each id
-    kept; remove the shards."""
-    rows, seen, dropped = [], set(), 0
+    """Write the rows of ``out`` and then of ``shards`` into ``out``, one row of each id at its
+    first place: its first scored row, or (an id never scored) its last error row, the latest
+    try; remove the shards."""
+    rows: list[dict] = []
+    at: dict[str, int] = {}
+    dropped = 0
     for row in _score_rows(out) + [r for s in shards for r in _score_rows(s, _numbered_jsonl)]:
-        if row["id"] in seen:
-            dropped += 1
+        k = at.get(row["id"])
+        if k is None:
+            at[row["id"]] = len(rows)
+            rows.append(row)
             continue
-        seen.add(row["id"])
-        rows.append(row)
+        dropped += 1
+        if rows[k].get("error") is not None:  # a later try replaces an error row
+            rows[k] = row
     write_rows(rows, out)
     for s in shards:
         s.unlink()
     return {"rows": len(rows), "merged_shards": len(shards), "duplicates_dropped": dropped}
 
 
-def merge_shards(out: str | Path) -> dict:
+def merge_shards(out: str | Path, *, rewrite: bool = False) -> dict:
     """Merge the output's rows and all shard journals into ``out``; remove the shards.
 
     Returns ``{"rows", "merged_shards", "duplicates_dropped"}``. A duplicate id keeps its
-    first row.
+    first scored row (an error row, its last try: :func:`_rewrite_first_per_id`). ``rewrite``:
+    rewrite ``out`` even without shards (after error rows were retried in it).
     """
     out = Path(out)
     shards = shard_paths(out)
-    if not shards and (out.is_file() or not is_parquet(out)):
+    if not shards and not rewrite and (out.is_file() or not is_parquet(out)):
         return {"rows": len(read_rows(out)), "merged_shards": 0, "duplicates_dropped": 0}
     return _rewrite_first_per_id(out, shards)
 

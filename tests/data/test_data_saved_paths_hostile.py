@@ -126,3 +126,35 @@ def test_contact_sheet_refuses_a_bare_path_out_of_the_folder_in_one_line(layout,
                  "--allow-absolute-paths"]) == 0
     assert (tmp_path / "s.png").is_file()
 
+
+
+def test_a_rerun_retries_error_rows_and_says_how_many(layout, tmp_path, monkeypatch, capsys):
+    """Error rows are not done: the same --out with --allow-absolute-paths scores the refused row
+    (it takes the error row's place) and retries the other, which fails again."""
+    from cleanmap_train.scoring.settings import ScoringConfig
+
+    class Constant:
+        config = ScoringConfig(factors_set=("visibility",), device="cpu")
+        device = "cpu"
+
+        def score_images(self, images):
+            return [{"factors": {"visibility": 5}, "gcs": 5.0} for _ in images]
+
+    model = tmp_path / "model"
+    model.mkdir()
+    (model / "config.json").write_text("{}")
+    monkeypatch.setattr("cleanmap_train.scoring.load_scorer", lambda *a, **k: Constant())  # a stand-in scorer
+    ds_dir = bare_dataset(tmp_path / "ds", [str(tmp_path / "outside.png"), "../outside.png", "inside.png"])
+    Image.new("RGB", (8, 6), (10, 200, 10)).save(ds_dir / "inside.png")
+    out = tmp_path / "a.jsonl"
+    base = ["score", "--model", str(model), "--images", str(ds_dir), "--no-progress", "--out", str(out)]
+    assert main(base) == 0
+    assert "scored 1 images (2 unreadable, 0 already written)" in capsys.readouterr().out
+    assert main([*base, "--allow-absolute-paths"]) == 0
+    assert "scored 1 images (1 unreadable, 1 already written, 2 error rows tried again)" in capsys.readouterr().out
+    rows = [json.loads(x) for x in out.read_text().splitlines()]
+    assert [r["id"] for r in rows] == ["r0", "r1", "r2"]  # one row per id, in its first place
+    assert rows[0]["factors"] == {"visibility": 5} and "leads outside" in rows[1]["error"] and "error" not in rows[2]
+    assert main([*base, "--allow-absolute-paths"]) == 0
+    assert "scored 0 images (1 unreadable, 2 already written, 1 error row tried again)" in capsys.readouterr().out
+    assert len(out.read_text().splitlines()) == 3

@@ -70,14 +70,15 @@ def test_resume_after_kill_writes_every_id_exactly_once(scorer, folder, tmp_path
     with open(out, "ab") as f:  # and a write cut short by the kill
         f.write(b'{"id":"f2.png","fact')
     summary = score_dataset(scorer, folder, out, progress=False)
-    assert (summary.total, summary.skipped, summary.scored, summary.errors) == (6, 2, 4, 0)
+    # the corrupt file's error row is tried again (it fails again), the scored one is skipped
+    assert (summary.total, summary.skipped, summary.scored, summary.errors, summary.retried) == (6, 1, 4, 1, 1)
     ids = ids_in(out)
     assert sorted(ids) == ["bad.jpg", "f0.png", "f2.png", "f4.png", "sub/f1.png", "sub/f3.png"]
     assert len(ids) == len(set(ids)) == 6 and ids[:2] == first
     bad = next(r for r in read_rows(out) if r["id"] == "bad.jpg")
     assert set(bad) == {"id", "error"} and "bad.jpg: cannot read image" in bad["error"]
-    again = score_dataset(scorer, folder, out, progress=False)  # nothing left to do
-    assert (again.skipped, again.scored) == (6, 0) and ids_in(out) == ids
+    again = score_dataset(scorer, folder, out, progress=False)  # nothing left to do but the error row
+    assert (again.skipped, again.scored, again.errors, again.retried) == (5, 0, 1, 1) and ids_in(out) == ids
 
 
 @dataclass
