@@ -215,3 +215,56 @@ def test_a_data_path_that_is_no_saved_dataset_is_one_line_exit_2(tmp_path, monke
                                            "save_to_disk (no state.json or dataset_dict.json); make one with "
                                            "cleanmap data synth, import or degrade\n")
     assert not (tmp_path / "run").exists()
+
+
+def test_ctrl_c_in_train_is_one_line_exit_130_saying_what_was_kept(tmp_path, data_dir, monkeypatch, capsys):
+    from cleanmap_train.train.checkpoint import STATE_NAME
+
+    def interrupted(recipe, resume=None):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(train_package, "train", interrupted)
+    assert _train(tmp_path, data_dir) == 130
+    assert capsys.readouterr().err == ("cleanmap train: interrupted (Ctrl-C); no checkpoint was complete; rerun with "
+                                       "--overwrite to start again\n")
+
+    def interrupted_after_a_checkpoint(recipe, resume=None):
+        (tmp_path / "run" / "checkpoint-3").mkdir(parents=True)
+        (tmp_path / "run" / "checkpoint-3" / STATE_NAME).write_text("{}")
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(train_package, "train", interrupted_after_a_checkpoint)
+    assert main(["train", "--config", str(TINY), "--data", str(data_dir), "--output-dir", str(tmp_path / "run"),
+                 "--overwrite"]) == 130
+    assert capsys.readouterr().err == (f"cleanmap train: interrupted (Ctrl-C); kept {tmp_path / 'run' / 'checkpoint-3'}; "
+                                       "rerun the same command with --resume to continue from it\n")
+
+
+def test_ctrl_c_in_score_is_one_line_exit_130_saying_what_was_kept(tmp_path, monkeypatch, capsys):
+    from cleanmap_train.scoring.settings import ScoringConfig
+
+    class Stand_in:  # noqa: N801 - a scorer that never scores
+        config = ScoringConfig(factors_set=("visibility",), device="cpu")
+        device = "cpu"
+
+    def interrupted(*a, **k):
+        raise KeyboardInterrupt
+
+    model, images = _score_images(tmp_path)
+    monkeypatch.setattr("cleanmap_train.scoring.load_scorer", lambda *a, **k: Stand_in())
+    monkeypatch.setattr("cleanmap_train.scoring.score_dataset", interrupted)
+    out = tmp_path / "o.jsonl"
+    assert main(["score", "--model", str(model), "--images", str(images), "--out", str(out), "--no-progress"]) == 130
+    assert capsys.readouterr().err == (f"cleanmap score: interrupted (Ctrl-C); the rows scored so far are in {out} "
+                                       "(or its shard journals); rerun the same command to score the rest\n")
+
+
+def test_ctrl_c_in_export_says_the_earlier_export_is_unchanged(tmp_path):
+    from cleanmap_train.cli import build_parser, interrupted_line
+
+    out = tmp_path / "export"
+    args = build_parser("export").parse_args(["export", "--checkpoint", str(tmp_path / "c"), "--out", str(out)])
+    assert interrupted_line(args) == ("interrupted (Ctrl-C); nothing was written (an export is moved to "
+                                      f"{out} only when complete)")
+    out.mkdir()
+    assert interrupted_line(args).startswith("interrupted (Ctrl-C); the earlier export is unchanged")

@@ -9,8 +9,10 @@ is wrong, the message naming the file and the key). A write that fails (a full d
 folder: :class:`cleanmap_train.atomic.OutputWriteError`, or the same refusal raised by a library
 in its own type, :func:`cleanmap_train.atomic.write_failure_cause`) is one line naming the file
 and what was kept, exit 1; a command says what its run kept through its parser's default
-``kept_on_write_failure`` (``args -> str``). Every other exception is no usage error and
-propagates with its traceback, however deep in training or model loading it was raised.
+``kept_on_write_failure`` (``args -> str``). Ctrl-C (``KeyboardInterrupt``) is one line too, exit
+130, saying what the run kept (a command's ``kept_on_interrupt``, else its
+``kept_on_write_failure``). Every other exception is no usage error and propagates with its
+traceback, however deep in training or model loading it was raised.
 
 Only the module of the command being run is imported and registered; the other commands appear
 by name and help line alone. So ``cleanmap --help`` and ``cleanmap confidence ...`` never import
@@ -99,12 +101,29 @@ def main(argv: list[str] | None = None) -> int:
     except (UsageError, ConfigError) as e:
         print(f"cleanmap {args.command}: error: {e}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print(f"cleanmap {args.command}: {interrupted_line(args)}", file=sys.stderr)
+        return INTERRUPTED
     except Exception as e:
         line = write_failure_line(e, args)
         if line is None:
             raise
         print(f"cleanmap {args.command}: error: {line}", file=sys.stderr)
         return 1
+
+
+#: The exit status of a command stopped by Ctrl-C (128 + SIGINT, as a shell reports it).
+INTERRUPTED = 130
+
+
+def interrupted_line(args) -> str:
+    """``"interrupted (Ctrl-C); kept ..."``: what the command's run kept, as far as it can say."""
+    kept = getattr(args, "kept_on_interrupt", None) or getattr(args, "kept_on_write_failure", None)
+    try:
+        said = kept(args) if kept is not None else None
+    except Exception:  # noqa: BLE001 - the report of an interrupt must not fail in turn
+        said = None
+    return "interrupted (Ctrl-C)" + (f"; {said}" if said else "")
 
 
 def write_failure_line(error: Exception, args) -> str | None:

@@ -58,7 +58,14 @@ def register(sub) -> None:
     p.add_argument("--repair-output", action="store_true",
                    help="only rewrite --out with one row per id (the first kept) and merge its shard "
                         "journals; no --model or --images")
-    p.set_defaults(func=run)
+    p.set_defaults(func=run, kept_on_interrupt=_kept_rows)
+
+
+def _kept_rows(args) -> str:
+    """What an interrupted run kept: every finished batch's rows (the journal is flushed per batch)."""
+    if args.repair_output:
+        return f"{args.out} is as it was (it is replaced only when the repair is complete)"
+    return f"the rows scored so far are in {args.out} (or its shard journals); rerun the same command to score the rest"
 
 
 def _processes(text: str) -> int | str:

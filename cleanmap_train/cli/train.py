@@ -27,7 +27,7 @@ def register(sub) -> None:
     p.add_argument("--overwrite", action="store_true",
                    help="delete what the output directory holds (an earlier run) and train from the start")
     p.add_argument("overrides", nargs="*", metavar="key=value", help="dotted recipe overrides, e.g. optim.lr=3.0e-4 (YAML needs the .0 for a float)")
-    p.set_defaults(func=run_train, kept_on_write_failure=_kept)
+    p.set_defaults(func=run_train, kept_on_write_failure=_kept, kept_on_interrupt=_kept_on_interrupt)
 
 
 def _kept(args) -> str:
@@ -40,11 +40,21 @@ def _kept(args) -> str:
     return f"kept {ckpts[-1]}; make room and rerun the same command with --resume to continue from it"
 
 
+def _kept_on_interrupt(args) -> str:
+    """What a run stopped by Ctrl-C kept: its newest complete checkpoint, to resume from."""
+    from ..train.checkpoint import list_checkpoints
+
+    ckpts = list_checkpoints(Path(args.output_dir)) if args.output_dir is not None else []
+    if not ckpts:
+        return "no checkpoint was complete; rerun with --overwrite to start again"
+    return f"kept {ckpts[-1]}; rerun the same command with --resume to continue from it"
+
+
 def run_train(args) -> int:
     from ..distributed import is_main_process
     from ..locks import OutputRefused, locked_output
     from ..train import load_recipe, train
-    from ..train.checkpoint import CheckpointError, resolve_resume
+    from ..train.checkpoint import CheckpointError, TrainerState, resolve_resume
 
     for item in args.overrides:
         if "=" not in item:
@@ -70,9 +80,14 @@ def run_train(args) -> int:
     out = Path(recipe.run.output_dir)
     args.output_dir = out  # where a failed write is reported (cli.write_failure_line)
     try:  # before the lock and any work: a --resume without a usable checkpoint is the user's error
-        resolve_resume(args.resume, out)
-    except (FileNotFoundError, CheckpointError) as e:
+        checkpoint = resolve_resume(args.resume, out)
+        state = TrainerState.load(checkpoint) if checkpoint is not None else None
+    except (FileNotFoundError, CheckpointError, ValueError) as e:
         raise UsageError(str(e)) from None
+    if state is not None and recipe.run.max_steps and state.total_steps != recipe.run.max_steps:
+        raise UsageError(f"--resume {checkpoint}: that run has {state.total_steps} steps in all, this one "
+                         f"{recipe.run.max_steps} (--max-steps or run.max_steps); the LR schedule would change "
+                         f"(resume with --max-steps {state.total_steps}, or train anew with --overwrite)")
     try:
         with locked_output(out, is_main=is_main_process(),
                            prepare=lambda: _claim_output_dir(out, args.resume is not None, args.overwrite,

@@ -30,6 +30,7 @@ Scoring and export always run the tower on the image: the cache is a training-ti
 
 from __future__ import annotations
 
+import errno
 import hashlib
 import json
 import logging
@@ -45,6 +46,7 @@ from safetensors.torch import save_file
 from tqdm.auto import tqdm
 
 from .. import atomic
+from ..config import ConfigError
 from ..paths import PathOutsideRoot, inside, open_regular
 from ..data.images import DatasetImages
 from ..model.vision import tower_tokens
@@ -57,6 +59,8 @@ DEFAULT_DIRNAME = "tower_features"
 _COMPUTING_KEYS = ("model_name", "image_size", "timm_kwargs", "feature_index", "token_grid", "ln_vision_eps",
                    "crop_mode", "dtype")
 FLIP_MARK = b"hflip\x00"
+#: A cache location the run may not write (no permission, a file where a folder should be).
+UNWRITABLE_ERRNOS = frozenset({errno.EACCES, errno.EPERM, errno.ENOTDIR, errno.EEXIST, errno.EISDIR})
 #: float16's largest finite value: a token there (or beyond) is an overflow, not a feature.
 TOKEN_LIMIT = 65504.0
 
@@ -162,15 +166,21 @@ class FeatureCache:
     def write_chunk(self, keys: list[bytes], tokens: torch.Tensor) -> Path:
         """Write one chunk atomically (named by the digest of its keys); returns its path."""
         directory = self.directory
-        directory.mkdir(parents=True, exist_ok=True)
-        inside(self.root, self.fingerprint, what="feature cache folder")  # not made a link out meanwhile
-        name = hashlib.sha256(b"".join(keys)).hexdigest()[:20]
-        path = directory / f"chunk-{name}.safetensors"
-        arr = torch.from_numpy(np.frombuffer(b"".join(keys), dtype=np.uint8).reshape(len(keys), 32).copy())
-        tokens = tokens.to(torch.float16).contiguous()
-        with atomic.atomic_path(path) as tmp:
-            save_file({"keys": arr, "tokens": tokens}, str(tmp),
-                      metadata={"fingerprint": self.fingerprint, "checksum": chunk_checksum(arr, tokens)})
+        try:
+            directory.mkdir(parents=True, exist_ok=True)
+            inside(self.root, self.fingerprint, what="feature cache folder")  # not made a link out meanwhile
+            name = hashlib.sha256(b"".join(keys)).hexdigest()[:20]
+            path = directory / f"chunk-{name}.safetensors"
+            arr = torch.from_numpy(np.frombuffer(b"".join(keys), dtype=np.uint8).reshape(len(keys), 32).copy())
+            tokens = tokens.to(torch.float16).contiguous()
+            with atomic.atomic_path(path) as tmp:
+                save_file({"keys": arr, "tokens": tokens}, str(tmp),
+                          metadata={"fingerprint": self.fingerprint, "checksum": chunk_checksum(arr, tokens)})
+        except OSError as e:
+            if e.errno not in UNWRITABLE_ERRNOS:
+                raise  # a full disk is an OutputWriteError (one line through the CLI)
+            raise ConfigError(f"feature cache {self.root}: cannot write there ({e.strerror or e}); give a writable "
+                              "data.feature_cache_dir (or data.feature_cache: false)") from None
         return path
 
 

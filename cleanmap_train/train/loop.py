@@ -38,7 +38,7 @@ from accelerate.utils import (
 )
 from tqdm.auto import tqdm
 
-from ..config import save_yaml, to_dict
+from ..config import ConfigError, save_yaml, to_dict
 from ..distributed import uses_cpu
 from ..model import CleanMapModel, load_architecture
 from ..model.template import IGNORE_INDEX
@@ -169,8 +169,9 @@ class _Run:
             self.accelerator.load_state(str(self.checkpoint))
             self.state = TrainerState.load(self.checkpoint)
             if self.state.total_steps != self.total_steps:
-                raise ValueError(f"--resume {self.checkpoint}: that run has {self.state.total_steps} steps in all, "
-                                 f"this recipe {self.total_steps}; the LR schedule would change")
+                raise ConfigError(f"--resume {self.checkpoint}: that run has {self.state.total_steps} steps in all, "
+                                  f"this recipe {self.total_steps}; the LR schedule would change (resume with "
+                                  f"--max-steps {self.state.total_steps}, or train anew with --overwrite)")
         self.is_main = self.accelerator.is_main_process
         self.metrics = MetricsLog(self.out, enabled=self.is_main)
         # (sum of micro-batch losses, micro-batches) of the current logging window; a checkpoint

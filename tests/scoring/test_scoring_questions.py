@@ -120,3 +120,39 @@ def test_cli_lane_questions_refuses_a_student_in_one_line(tmp_path, lane_data, f
     assert err.startswith(f"cleanmap eval: error: --model {model}: a {model_type} model has no text head (it predicts "
                           "the factors' score distributions directly"), err
     assert "cannot answer the lane questions" in err and not out.exists()
+
+
+def _with_image(src, dst, image: dict):
+    """A copy of the saved dataset ``src`` at ``dst`` whose row 0 holds ``image`` (bytes / path)."""
+    import shutil
+
+    import pyarrow as pa
+
+    shutil.copytree(src, dst)
+    (arrow,) = dst.glob("data-*.arrow")
+    table = pa.ipc.open_stream(arrow.read_bytes()).read_all()
+    field = table.schema.field("image")
+    values = table.column("image").to_pylist()
+    values[0] = image
+    table = table.set_column(table.schema.get_field_index("image"), field, pa.array(values, type=field.type))
+    with pa.OSFile(str(arrow), "wb") as sink, pa.ipc.new_stream(sink, table.schema) as writer:
+        writer.write_table(table)
+    return dst
+
+
+@pytest.mark.parametrize(("image", "says"), [
+    ({"bytes": b"not an image", "path": None}, "cannot read image: cannot identify image file (the image bytes)"),
+    ({"bytes": None, "path": "/etc/hostname"}, "image '/etc/hostname' is an absolute path"),
+])
+def test_cli_lane_questions_refuses_a_bad_image_in_one_line(tmp_path, ten_model, lane_data, image, says, capsys):
+    import datasets
+
+    model_dir = tmp_path / "model"
+    ten_model.save_pretrained(model_dir)
+    data = _with_image(lane_data, tmp_path / "ds", image)
+    first = datasets.load_from_disk(str(data))["id"][0]
+    assert main(["eval", "lane-questions", "--model", str(model_dir), "--data", str(data), "--out", str(tmp_path / "o"),
+                 "--device", "cpu"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1].startswith(f"cleanmap eval: error: --data {data} row 0 (id {first!r}): ") and says in err[-1]
+    assert not any("Traceback" in line for line in err)

@@ -83,3 +83,17 @@ def test_held_out_report_puts_each_task_beside_the_median_answer():
     assert lines[0] == "held-out: eval_loss=0.5000, eval_examples=360, eval_mae=1.5000"
     assert lines[2].split() == ["blur_day", "1.280", "0.880", "0.200"]
     assert lines[3].split() == ["visibility", "1.400", "3.200", "-"]  # no SRCC: a constant side
+
+
+@pytest.mark.slow
+def test_resume_with_another_max_steps_is_one_line_before_training(tmp_path, dataset_dir, capsys):
+    out = tmp_path / "run"
+    base = ["train", "--config", str(TINY), "--data", str(dataset_dir), "--output-dir", str(out), *SMALL,
+            "run.save_steps=1", "tracking.report_to=[]"]
+    assert main([*base, "--max-steps", "1"]) == 0
+    capsys.readouterr()
+    assert main([*base, "--max-steps", "3", "--resume"]) == 2
+    err = capsys.readouterr().err
+    assert err == (f"cleanmap train: error: --resume {out / 'checkpoint-1'}: that run has 1 steps in all, this one 3 "
+                   "(--max-steps or run.max_steps); the LR schedule would change (resume with --max-steps 1, or "
+                   "train anew with --overwrite)\n")

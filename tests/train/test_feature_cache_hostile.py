@@ -111,3 +111,18 @@ def test_a_cache_folder_linking_out_of_the_data_folder_is_refused(tmp_path, mode
     with pytest.raises(PathOutsideRoot, match="leads outside"):
         FeatureCache(root, fp).write_chunk([b"k" * 32], torch.zeros(1, 2, 3))
     assert list(elsewhere.iterdir()) == []  # nothing was written through the link
+
+
+def test_an_unwritable_cache_location_is_one_config_error(tmp_path):
+    from cleanmap_train.config import ConfigError
+
+    blocker = tmp_path / "not_a_folder"
+    blocker.write_text("a file where the cache folder should be")
+    with pytest.raises(ConfigError) as err:
+        FeatureCache(blocker, "f" * 24).write_chunk([b"k" * 32], torch.zeros(1, 2, 3))
+    assert str(err.value).startswith(f"feature cache {blocker}: cannot write there (") and "data.feature_cache_dir" in str(err.value)
+    if os.geteuid() != 0:  # root writes anywhere
+        locked = tmp_path / "locked"
+        locked.mkdir(mode=0o500)
+        with pytest.raises(ConfigError, match="Permission denied"):
+            FeatureCache(locked / "cache", "f" * 24).write_chunk([b"k" * 32], torch.zeros(1, 2, 3))
