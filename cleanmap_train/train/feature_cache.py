@@ -47,9 +47,9 @@ from tqdm.auto import tqdm
 
 from .. import atomic
 from ..config import ConfigError
-from ..paths import PathOutsideRoot, inside, open_regular
 from ..data.images import DatasetImages
 from ..model.vision import tower_tokens
+from ..paths import PathOutsideRoot, inside, open_regular
 
 log = logging.getLogger(__name__)
 

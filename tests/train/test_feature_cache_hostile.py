@@ -14,8 +14,14 @@ from safetensors.torch import load_file, save_file
 
 from cleanmap_train.model import CleanMapModel, load_architecture
 from cleanmap_train.paths import PathOutsideRoot
-from cleanmap_train.train.feature_cache import (DEFAULT_DIRNAME, FeatureCache, cache_root, chunk_checksum,
-                                                extract_features, tower_fingerprint)
+from cleanmap_train.train.feature_cache import (
+    DEFAULT_DIRNAME,
+    FeatureCache,
+    cache_root,
+    chunk_checksum,
+    extract_features,
+    tower_fingerprint,
+)
 
 
 class OneProcess:
