@@ -23,8 +23,10 @@ machine; on a GPU machine one process per GPU comes from the launchers above.
 from __future__ import annotations
 
 import os
+import signal
 import subprocess
 import sys
+import threading
 from collections.abc import Sequence
 
 #: The environment every started process gets (on top of this process's own).
@@ -129,8 +131,12 @@ def launch_processes(n: int, module: str, args: Sequence[str], threads: int = 1)
     Started through ``torch.distributed.run --standalone`` (a free rendezvous port, so runs
     beside each other do not collide), which sets ``WORLD_SIZE``/``RANK`` for each; on a CPU they
     join a gloo group (:func:`process_state`). Each gets ``OMP_NUM_THREADS=threads`` and
-    :data:`PROCESS_ENV`. Output goes to this process's stdout and stderr. When the launcher
-    is interrupted (Ctrl-C, SIGTERM) it stops every process it started.
+    :data:`PROCESS_ENV`. Output goes to this process's stdout and stderr. The output locks this
+    process holds are inherited (:func:`cleanmap_train.locks.held_lock_fds`): while any started
+    process runs, the output stays locked. A SIGTERM or SIGHUP to this process is passed on to the
+    launcher, which stops every process it started; once they have stopped, :class:`Stopped` is
+    raised (a ``KeyboardInterrupt``, as Ctrl-C, which reaches every process of the terminal's group
+    by itself, raises).
     """
     if n < 1:
         raise ValueError(f"n must be >= 1, got {n}")
@@ -139,6 +145,56 @@ def launch_processes(n: int, module: str, args: Sequence[str], threads: int = 1)
         env.pop(key, None)
     command = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", str(n),
                "-m", module, *args]
+    from .locks import held_lock_fds
+
     sys.stdout.flush()
     sys.stderr.flush()
-    return subprocess.run(command, env=env, check=False).returncode
+    proc = subprocess.Popen(command, env=env, pass_fds=held_lock_fds())
+    received: list[int] = []
+
+    def pass_on(signum, frame):
+        received.append(signum)
+        proc.send_signal(signum)
+
+    forwarding = threading.current_thread() is threading.main_thread()
+    old = {s: signal.signal(s, pass_on) for s in FORWARDED_SIGNALS} if forwarding else {}
+    try:
+        rc = proc.wait()
+    except KeyboardInterrupt:  # Ctrl-C: the started processes got SIGINT too; let them stop
+        _stop(proc)
+        raise
+    finally:
+        for s, handler in old.items():
+            signal.signal(s, handler)
+        if proc.poll() is None:
+            _stop(proc)
+    if received:
+        raise Stopped(received[0])
+    return rc
+
+
+#: Signals to this process that :func:`launch_processes` passes on to the processes it started.
+FORWARDED_SIGNALS = (signal.SIGTERM, signal.SIGHUP)
+#: Seconds the started processes get to stop before they are killed.
+STOP_GRACE_SECONDS = 60.0
+
+
+class Stopped(KeyboardInterrupt):
+    """This process was told to stop (``signum``) and the processes it started have stopped."""
+
+    def __init__(self, signum: int):
+        super().__init__(signal.Signals(signum).name)
+        self.signum = signum
+
+
+def _stop(proc: subprocess.Popen) -> None:
+    """Wait for ``proc`` to stop (it has been signalled), terminating it after a grace period."""
+    try:
+        proc.wait(timeout=STOP_GRACE_SECONDS)
+    except subprocess.TimeoutExpired:
+        proc.terminate()
+        try:
+            proc.wait(timeout=STOP_GRACE_SECONDS / 2)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()

@@ -6,7 +6,9 @@ the holder: host, PID, start time and command line. A second writer fails at onc
 :class:`OutputLocked` error that names the holder.
 
 The kernel drops a ``flock`` when its holder dies, so a lock left by a killed process
-(``kill -9``) is free: the next writer takes it over and says whose it was. Forked children
+(``kill -9``) is free: the next writer takes it over and says whose it was. Processes a holder
+starts to write the same output (``run.processes``) inherit its lock (:func:`held_lock_fds`), so
+it is not free while any of them still runs: a lock held by a live process is never taken over. Forked children
 (data-loader or pool workers) share the holder's lock and can keep it for a moment after the
 holder is killed; when the recorded holder is a process of this host that is gone, the next
 writer waits for them (``stale_grace`` seconds) before it gives up. A holder that finishes
@@ -33,6 +35,16 @@ from typing import NamedTuple
 log = logging.getLogger(__name__)
 
 LOCK_SUFFIX = ".lock"
+#: The descriptors of the locks this process holds (their ``flock`` s): the processes it starts
+#: to write the same output inherit them (:func:`held_lock_fds`), so the lock stays held while any
+#: of them runs, even after the process that took it is killed.
+_HELD_FDS: set[int] = set()
+
+
+def held_lock_fds() -> tuple[int, ...]:
+    """The file descriptors of every output lock this process holds now (to pass to the processes
+    it starts: ``subprocess.Popen(pass_fds=...)``)."""
+    return tuple(sorted(_HELD_FDS))
 #: Seconds a writer waits for the children of a killed holder (same host) to let go.
 STALE_GRACE_SECONDS = 10.0
 
@@ -192,6 +204,7 @@ class OutputLock:
         os.pwrite(fd, record, 0)
         os.fsync(fd)
         self._fd = fd
+        _HELD_FDS.add(fd)
         if self.previous is not None:
             log.warning("note: took over the lock %s left by %s, which no longer runs",
                         self.path, self.previous.describe())
@@ -201,6 +214,7 @@ class OutputLock:
         if self._fd is None:
             return
         fd, self._fd = self._fd, None
+        _HELD_FDS.discard(fd)
         try:
             with contextlib.suppress(FileNotFoundError):
                 if os.stat(self.path).st_ino == os.fstat(fd).st_ino:

@@ -101,9 +101,10 @@ def main(argv: list[str] | None = None) -> int:
     except (UsageError, ConfigError) as e:
         print(f"cleanmap {args.command}: error: {e}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print(f"cleanmap {args.command}: {interrupted_line(args)}", file=sys.stderr)
-        return INTERRUPTED
+    except KeyboardInterrupt as e:
+        signum = getattr(e, "signum", None)  # a SIGTERM passed on to the processes a command started
+        print(f"cleanmap {args.command}: {interrupted_line(args, signum)}", file=sys.stderr)
+        return INTERRUPTED if signum is None else 128 + signum
     except Exception as e:
         line = write_failure_line(e, args)
         if line is None:
@@ -116,14 +117,18 @@ def main(argv: list[str] | None = None) -> int:
 INTERRUPTED = 130
 
 
-def interrupted_line(args) -> str:
-    """``"interrupted (Ctrl-C); kept ..."``: what the command's run kept, as far as it can say."""
+def interrupted_line(args, signum: int | None = None) -> str:
+    """``"interrupted (Ctrl-C); kept ..."`` (``"stopped by SIGTERM; ..."`` for ``signum``): what the
+    command's run kept, as far as it can say."""
     kept = getattr(args, "kept_on_interrupt", None) or getattr(args, "kept_on_write_failure", None)
     try:
         said = kept(args) if kept is not None else None
     except Exception:  # noqa: BLE001 - the report of an interrupt must not fail in turn
         said = None
-    return "interrupted (Ctrl-C)" + (f"; {said}" if said else "")
+    import signal
+
+    what = "interrupted (Ctrl-C)" if signum is None else f"stopped by {signal.Signals(signum).name}"
+    return what + (f"; {said}" if said else "")
 
 
 def write_failure_line(error: Exception, args) -> str | None:
