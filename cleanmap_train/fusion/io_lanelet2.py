@@ -14,7 +14,9 @@ non-finite or absurd coordinate in any axis: ``lat``/``lon``, ``ele``, ``local_x
 ``x``/``y``; a node, way or relation id defined twice; a way of a selected type that references a
 missing node or has one node) and raises
 :class:`MapError` naming the file and the element; it finds the map-derived origin; and it records
-which nodes carry an ``ele`` tag (the library reads a missing elevation as 0).
+which nodes carry an ``ele`` tag (the library reads a missing elevation as 0). A file larger than
+:data:`MAX_MAP_BYTES` is refused before it is parsed, naming its size (its memory is about 50
+times its size).
 
 Two kinds of element the library does not load as written. A **broken** one (any other way that
 references a node not in the file, a relation with a member that is missing or broken) is dropped
@@ -48,6 +50,10 @@ ELEVATION_RANGE = (-11000.0, 9000.0)
 #: Planar coordinate tags some tools keep beside lat/lon, and the largest magnitude they may have (m).
 PLANAR_TAGS = ("local_x", "local_y", "x", "y")
 PLANAR_MAX = 1e8
+#: The largest Lanelet2 file read: the XML tree and the library's map take about 50 times the
+#: file's size (a 79 MB map of 10^6 nodes peaked at 3.95 GB), so 64 MiB stays near 3 GB. A larger
+#: map is refused with its size named; split it into regions (``osmium extract``) and fuse each.
+MAX_MAP_BYTES = 64 * 2**20
 _GEOREF = re.compile(r"\+lat_0=(?P<lat>[-+0-9.eE]+).*?\+lon_0=(?P<lon>[-+0-9.eE]+)")
 
 
@@ -117,11 +123,17 @@ def _defined_once(seen: set[int], eid: int, path: Path, kind: str) -> None:
     seen.add(eid)
 
 
-def scan_osm(path, line_types: tuple[str, ...] = ()) -> OsmScan:
-    """Check the XML and collect what :func:`read_lanelet2` needs besides the library (see above)."""
+def scan_osm(path, line_types: tuple[str, ...] = (), max_bytes: int = MAX_MAP_BYTES) -> OsmScan:
+    """Check the XML and collect what :func:`read_lanelet2` needs besides the library (see above);
+    a file over ``max_bytes`` is a :class:`MapError` naming its size, read no further."""
     path = Path(path)
     if not path.is_file():
         raise MapError(f"{path}: no such Lanelet2 map file")
+    size = path.stat().st_size
+    if size > max_bytes:
+        raise MapError(f"{path}: a Lanelet2 map of {size / 2**20:.1f} MiB is larger than the {max_bytes / 2**20:.0f} "
+                       f"MiB read (reading it takes about 50 times its size, {50 * size / 2**30:.1f} GB); split it "
+                       "into regions (e.g. osmium extract) and fuse each")
     try:
         root = ET.parse(path).getroot()
     except ET.ParseError as e:

@@ -101,3 +101,22 @@ def test_chains_join_and_elevation(tmp_path):
     assert set(lane.subtype.split("|")) == {"dashed", "solid"} and np.allclose(sorted(lane.z), [110, 111, 112])
     assert next(lane for lane in m.lanes if lane.id == "way:12").z is None  # node 4 has no ele tag
     assert way_ids("way:11+10#1") == [11, 10] and way_ids("added:0") == []
+
+
+def test_a_map_over_the_size_bound_is_refused_naming_its_size(tmp_path):
+    """Reading takes about 50x the file (a 79 MB map peaked at 3.95 GB): a large one is refused unread."""
+    from cleanmap_train.fusion.io_lanelet2 import MAX_MAP_BYTES, read_lanelet2, scan_osm
+    from cleanmap_train.fusion.maps import MapError
+
+    big = tmp_path / "big.osm"
+    with big.open("wb") as f:
+        f.truncate(MAX_MAP_BYTES + 2**20)  # sparse: 65 MiB on paper, nothing on disk
+    with pytest.raises(MapError) as err:
+        read_lanelet2(big)
+    assert str(err.value) == (f"{big}: a Lanelet2 map of 65.0 MiB is larger than the 64 MiB read (reading it takes "
+                              "about 50 times its size, 3.2 GB); split it into regions (e.g. osmium extract) and "
+                              "fuse each")
+    small = tmp_path / "small.osm"
+    small.write_text("<osm></osm>" + " " * 100)
+    with pytest.raises(MapError, match="a Lanelet2 map of 0.0 MiB is larger than the 0 MiB read"):
+        scan_osm(small, max_bytes=10)
