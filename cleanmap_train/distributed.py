@@ -128,7 +128,8 @@ def resolve_processes(setting: int | str, device: str = "auto", divides: Sequenc
 def launch_processes(n: int, module: str, args: Sequence[str], threads: int = 1) -> int:
     """Run ``python -m MODULE ARGS`` as ``n`` coordinated processes on this machine; their exit status.
 
-    Started through ``torch.distributed.run --standalone`` (a free rendezvous port, so runs
+    Started through ``torch.distributed.run --standalone`` (:mod:`cleanmap_train.launcher`, which
+    adds no traceback of its own to a process's failure; a free rendezvous port, so runs
     beside each other do not collide), which sets ``WORLD_SIZE``/``RANK`` for each; on a CPU they
     join a gloo group (:func:`process_state`). Each gets ``OMP_NUM_THREADS=threads`` and
     :data:`PROCESS_ENV`. Output goes to this process's stdout and stderr. The output locks this
@@ -143,7 +144,7 @@ def launch_processes(n: int, module: str, args: Sequence[str], threads: int = 1)
     env = dict(os.environ, **PROCESS_ENV, OMP_NUM_THREADS=str(threads))
     for key in ("WORLD_SIZE", "RANK", "LOCAL_RANK", "MASTER_ADDR", "MASTER_PORT"):
         env.pop(key, None)
-    command = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", str(n),
+    command = [sys.executable, "-m", "cleanmap_train.launcher", "--standalone", "--nproc_per_node", str(n),
                "-m", module, *args]
     from .locks import held_lock_fds
 

@@ -52,3 +52,20 @@ def test_a_full_disk_while_saving_a_checkpoint_is_one_line_naming_the_one_kept(d
     assert subprocess.run([*cmd, "--resume"], capture_output=True, text=True, cwd=ROOT, env=ENV,
                           timeout=300).returncode == 0
     assert (out / "checkpoint-2" / "optimizer.bin").is_file() and (out / "final" / "config.json").is_file()
+
+
+@pytest.mark.slow
+def test_a_full_disk_in_a_two_process_training_is_one_line_without_tracebacks(dataset_dir, tmp_path):
+    """run.processes=2: each started process reports the refused write instead of a traceback, the
+    launcher adds none, and the command says it in the one line of a one-process run."""
+    out = tmp_path / "run"
+    small = [a for a in SMALL if a != "run.processes=1"]
+    cmd = [sys.executable, "-m", "cleanmap_train", "train", "--config", str(TINY), "--data", str(dataset_dir),
+           "--output-dir", str(out), "--max-steps", "2", *small, "run.processes=2"]
+    full = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT, env=ENV, preexec_fn=_small_disk, timeout=600)
+    assert full.returncode == 1, full.stderr[-3000:]
+    assert full.stderr.strip().splitlines()[-1] == (
+        f"cleanmap train: error: {out}: cannot write (torch could not write the whole file: a full disk or a "
+        "file-size limit); no checkpoint was complete; make room and run it again with --overwrite")
+    assert "Traceback" not in full.stderr, full.stderr[-3000:]
+    assert not list(out.glob(".process-*-failed.json"))
