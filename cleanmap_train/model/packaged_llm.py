@@ -20,7 +20,8 @@ instead of a directory, as a tower names its package (:mod:`.packaged_weights`):
    ``model.safetensors``, the tokenizer, :data:`SOURCE_NAME` with the package, version, licence,
    file, its SHA-256, the upstream model and its quantisation) under
    ``CACHE/llm/<sha256>`` (``CACHE``: :func:`cache_home`), atomically: a killed conversion leaves
-   nothing that a later one reuses, and a changed file (another hash) never reuses it.
+   nothing that a later one reuses, and a changed file (another hash) never reuses it; processes
+   that ask at once wait for one conversion (a lock file beside it).
 
 transformers refuses ``save_pretrained`` of a model read from GGUF ("quantized with gguf and is not
 serializable"); the plain directory is what every later load (training, scoring, export) opens.
@@ -28,6 +29,7 @@ serializable"); the plain directory is what every later load (training, scoring,
 
 from __future__ import annotations
 
+import fcntl
 import hashlib
 import json
 import os
@@ -181,19 +183,27 @@ def converted_llm(package: str, want: dict, cache: Path | None = None) -> Conver
         raise PackagedLLMError(f"{weights.file}: {size} bytes, not a GGUF file (a broken install? reinstall {package})")
     sha = file_sha256(weights.file)
     target = (cache or cache_home()) / "llm" / sha
-    source_file = target / SOURCE_NAME
-    if source_file.is_file():
-        try:
-            source = json.loads(source_file.read_text())
-        except (OSError, ValueError):
-            source = None
-        if isinstance(source, dict) and source.get("sha256") == sha:
-            return ConvertedLLM(target, source)
+    if (done := _converted(target, sha)) is not None:
+        return done
     try:
         target.parent.mkdir(parents=True, exist_ok=True)
-        with atomic.atomic_dir(target) as tmp:
-            _convert(weights, sha, want, tmp)
+        # the processes of one run (or two runs) convert once: the others wait, then read it
+        with open(target.parent / f".{sha}.lock", "a") as lock:
+            fcntl.flock(lock, fcntl.LOCK_EX)
+            if (done := _converted(target, sha)) is not None:
+                return done
+            with atomic.atomic_dir(target) as tmp:
+                _convert(weights, sha, want, tmp)
     except OSError as e:
         raise PackagedLLMError(f"{target}: cannot write the converted LLM ({e.strerror or e}); set "
                                f"{CACHE_ENV} to a writable folder") from None
-    return ConvertedLLM(target, json.loads(source_file.read_text()))
+    return ConvertedLLM(target, json.loads((target / SOURCE_NAME).read_text()))
+
+
+def _converted(target: Path, sha: str) -> ConvertedLLM | None:
+    """The finished conversion at ``target`` (its source file names ``sha``), else None."""
+    try:
+        source = json.loads((target / SOURCE_NAME).read_text())
+    except (OSError, ValueError):
+        return None
+    return ConvertedLLM(target, source) if isinstance(source, dict) and source.get("sha256") == sha else None
