@@ -15,7 +15,10 @@ lie inside the directory (``onnx.file`` absolute or with ``../`` is refused, as 
 refuses its weight files), its preprocessing must be a 3-channel square input of at most
 :data:`MAX_INPUT_SIDE` px with three finite means and positive stds, and every refusal (of the
 config, or of the model file by onnxruntime) is one :class:`~cleanmap_train.config.ConfigError` line
-naming the file.
+naming the file. The graph itself is bounded too: the sessions on the CPU allocate from one arena
+of at most :data:`ARENA_MAX_BYTES` (onnxruntime's shared CPU allocator, ``OrtArenaCfg.max_mem``),
+so a tampered graph that makes a huge tensor (a ``ConstantOfShape`` of 40000 x 40000) fails in
+one line instead of taking the machine's memory.
 """
 
 from __future__ import annotations
@@ -41,6 +44,26 @@ _RESAMPLE = {"bicubic": Image.Resampling.BICUBIC, "bilinear": Image.Resampling.B
 MAX_INPUT_SIDE = 1024
 #: The smallest (the MLLM's vision.image_size rule).
 MIN_INPUT_SIDE = 8
+
+
+#: The most memory the CPU sessions of this process allocate (weights, activations, outputs): the
+#: students need a few hundred MB for a batch of 32 at 448 px.
+ARENA_MAX_BYTES = 4 * 2**30
+_ARENA_REGISTERED = False
+
+
+def _capped_cpu_arena(ort) -> bool:
+    """Register the process's shared CPU arena of :data:`ARENA_MAX_BYTES` once; False where this
+    onnxruntime cannot (the session then uses its own, unbounded, arena)."""
+    global _ARENA_REGISTERED
+    if not _ARENA_REGISTERED:
+        try:
+            info = ort.OrtMemoryInfo("Cpu", ort.OrtAllocatorType.ORT_ARENA_ALLOCATOR, 0, ort.OrtMemType.DEFAULT)
+            ort.create_and_register_allocator(info, ort.OrtArenaCfg(ARENA_MAX_BYTES, -1, -1, -1))
+        except (AttributeError, RuntimeError, TypeError):  # an onnxruntime without the shared allocator API
+            return False
+        _ARENA_REGISTERED = True
+    return True
 
 
 def _numbers(value, n: int) -> bool:
@@ -159,6 +182,8 @@ class OnnxStudentScorer(BatchedRows):
         providers = ["CPUExecutionProvider"]
         if str(device or "").startswith("cuda") and "CUDAExecutionProvider" in ort.get_available_providers():
             providers.insert(0, "CUDAExecutionProvider")
+        elif _capped_cpu_arena(ort):  # the CPU's memory bounded (see the module docstring)
+            opts.add_session_config_entry("session.use_env_allocators", "1")
         try:
             self.session = ort.InferenceSession(str(onnx_file), opts, providers=providers)
         except Exception as e:  # noqa: BLE001 - onnxruntime raises its own types (Fail, InvalidGraph, ...)
@@ -180,7 +205,13 @@ class OnnxStudentScorer(BatchedRows):
     def stored_distributions(self, pixel_values) -> tuple[np.ndarray, np.ndarray]:
         """(B, 3, S, S) -> (P(stored value = i) (B, F, 11), C_L (B,)) as float64."""
         x = np.ascontiguousarray(np.asarray(pixel_values, dtype=np.float32))
-        logits, clear = self.session.run(["score_logits", "clear_logit"], {"pixel_values": x})
+        try:
+            logits, clear = self.session.run(["score_logits", "clear_logit"], {"pixel_values": x})
+        except Exception as e:  # noqa: BLE001 - onnxruntime raises its own types (Fail, RuntimeException, ...)
+            reason = " ".join(str(e).split())
+            raise ConfigError(f"{self.onnx_file}: onnxruntime could not run the model ({reason[:300]}"
+                              f"{'...' if len(reason) > 300 else ''}); its sessions may use at most "
+                              f"{ARENA_MAX_BYTES / 2**30:g} GiB") from None
         return _softmax64(logits), 1.0 / (1.0 + np.exp(-clear.astype(np.float64)))
 
     def distributions(self, pixel_values) -> tuple[dict[str, np.ndarray], np.ndarray]:

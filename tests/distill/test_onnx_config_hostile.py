@@ -120,3 +120,32 @@ def test_a_model_file_onnxruntime_refuses_is_one_line(student):
         OnnxStudentScorer(student)
     assert str(err.value).startswith(f"{student / 'model.onnx'}: onnxruntime cannot load the model named in ")
     assert "\n" not in str(err.value) and len(str(err.value)) < 600
+
+
+def _huge_graph(path: Path) -> None:
+    """Valid outputs, but a ConstantOfShape of 40000 x 40000 floats (6.4 GB) on the way."""
+    import onnx
+    from onnx import TensorProto, helper
+
+    x = helper.make_tensor_value_info("pixel_values", TensorProto.FLOAT, ["batch", 3, SIDE, SIDE])
+    logits = helper.make_tensor_value_info("score_logits", TensorProto.FLOAT, None)
+    clear = helper.make_tensor_value_info("clear_logit", TensorProto.FLOAT, None)
+    nodes = [helper.make_node("ConstantOfShape", ["big_shape"], ["big"],
+                              value=helper.make_tensor("v", TensorProto.FLOAT, [1], [0.0])),
+             helper.make_node("ReduceMean", ["big"], ["clear_logit"], keepdims=0),
+             helper.make_node("ReduceMean", ["pixel_values"], ["score_logits"], axes=[1, 2, 3], keepdims=1)]
+    inits = [helper.make_tensor("big_shape", TensorProto.INT64, [2], [40000, 40000])]
+    graph = helper.make_graph(nodes, "huge", [x], [logits, clear], inits)
+    onnx.save(helper.make_model(graph, opset_imports=[helper.make_opsetid("", 13)]), str(path))
+
+
+def test_a_graph_that_makes_a_huge_tensor_fails_in_one_line_within_the_arena(student):
+    """The session's arena refuses the 6.4 GB tensor before it is allocated (without the cap the
+    run allocates it and succeeds)."""
+    _huge_graph(student / "model.onnx")
+    scorer = OnnxStudentScorer(student, threads=1)
+    with pytest.raises(ConfigError) as err:
+        scorer.stored_distributions(np.zeros((1, 3, SIDE, SIDE), np.float32))
+    assert str(err.value).startswith(f"{student / 'model.onnx'}: onnxruntime could not run the model (")
+    assert "Available memory of" in str(err.value) and "may use at most 4 GiB" in str(err.value)
+    assert "\n" not in str(err.value)
