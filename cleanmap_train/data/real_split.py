@@ -22,10 +22,10 @@ measured at the paint), held-out photos may lack one.
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
 
+from ..jsonl import JsonlError, read_json
 from ..paths import PathOutsideRoot, inside
 from .photos import MASK_KINDS, PhotoError, PhotoPair
 
@@ -109,9 +109,9 @@ def read_split_json(path: Path, what: str) -> dict:
     if not path.is_file():
         raise PhotoError(f"{path}: no such split file ({what} are missing)")
     try:
-        data = json.loads(path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as e:
-        raise PhotoError(f"{path}: not JSON: {e}") from None
+        data = read_json(path)
+    except JsonlError as e:
+        raise PhotoError(str(e)) from None
     if not isinstance(data, dict) or any(not isinstance(data.get(s), list) for s in SIDES):
         raise PhotoError(f"{path}: expected an object with lists 'train' and 'heldout'")
     return data

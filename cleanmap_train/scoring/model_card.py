@@ -17,7 +17,6 @@ gets a card that says so.
 
 from __future__ import annotations
 
-import json
 from collections import Counter
 from pathlib import Path
 
@@ -26,7 +25,7 @@ import yaml
 from ..atomic import write_text
 from ..config import ConfigError, parse_yaml
 from ..factors import FACTORS, resolve_factor_set
-from ..jsonl import read_jsonl
+from ..jsonl import JsonlError, read_json, read_jsonl
 
 CARD_NAME = "README.md"
 METRICS_NAME = "metrics.jsonl"
@@ -48,7 +47,11 @@ def find_run_dir(model_dir: Path) -> Path | None:
     ``RUN/checkpoint-N``; an export records its run in ``export_info.json`` (``run``)."""
     info = model_dir / "export_info.json"
     if info.is_file():
-        run = json.loads(info.read_text()).get("run")
+        try:
+            data = read_json(info)
+        except JsonlError:  # not an export's record: no run to find through it
+            data = {}
+        run = data.get("run") if isinstance(data, dict) else None
         if run and (Path(run) / METRICS_NAME).is_file():
             return Path(run)
     for cand in (model_dir.parent, model_dir.parent.parent):
@@ -127,7 +130,7 @@ def run_record(model_dir: Path) -> dict:
     rec["metrics"] = last_eval_metrics(run / METRICS_NAME)
     for key, rel in (("summary", "train_summary.json"), ("pretrain", "pretrain/summary.json")):
         if (run / rel).is_file():
-            rec[key] = json.loads((run / rel).read_text())
+            rec[key] = read_json(run / rel)
     rec["data"] = data_provenance((rec["recipe"].get("data") or {}).get("path"))
     return rec
 
@@ -365,7 +368,7 @@ def model_card(model_dir: Path, report: dict, model_config: dict) -> tuple[str, 
 def write_model_card(directory: Path, source_dir: Path, report: dict) -> dict:
     """Write ``directory/README.md`` for an export of ``source_dir``; returns the run record."""
     config_path = directory / "config.json"
-    model_config = json.loads(config_path.read_text()) if config_path.is_file() else {}
+    model_config = read_json(config_path) if config_path.is_file() else {}
     text, rec = model_card(Path(source_dir), report, model_config)
     write_text(directory / CARD_NAME, text)
     return rec

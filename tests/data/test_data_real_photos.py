@@ -94,7 +94,7 @@ def test_bad_splits_name_the_file(tmp_path):
              ({"train": [dict(x, mask="/etc/passwd")], "heldout": [{"image": "a/y.jpg"}]},
               r"train\[0\]: mask '/etc/passwd' is an absolute path"),
              ({"train": [x]}, "expected an object with lists 'train' and 'heldout'"),
-             ("{not json", "not JSON")]
+             ("{not json", r"not valid JSON \(line 1: "), ("[" * 100_000, "nested deeper than 100")]
     for k, (split, message) in enumerate(cases):
         root = _split_root(tmp_path / str(k), split)
         with pytest.raises(PhotoError, match=message) as e:
