@@ -29,7 +29,7 @@ from pathlib import Path
 from PIL import Image
 
 from ..data.images import ImageDecodeError, dataset_folder, load_image
-from ..paths import PathOutsideRoot, inside, refuse_links_out
+from ..paths import PathOutsideRoot, inside, read_regular_text, refuse_links_out
 
 IMAGE_EXTENSIONS = frozenset({".jpg", ".jpeg", ".png", ".bmp", ".webp", ".tif", ".tiff", ".gif"})
 #: Files that mark a ``save_to_disk`` dataset folder.
@@ -137,9 +137,11 @@ def _from_folder(root: Path) -> ImageInputs:
 
 def _from_list(list_file: Path) -> ImageInputs:
     try:
-        lines = list_file.read_text().splitlines()
+        lines = read_regular_text(list_file, what="file list").splitlines()
     except UnicodeDecodeError:
         raise InputError(f"{list_file}: not a text file list of image paths (nor an image we can name)") from None
+    except OSError as e:  # a FIFO or a device: refused, never waited on
+        raise InputError(str(e)) from None
     items = []
     for n, line in enumerate(lines, 1):
         entry = line.strip()

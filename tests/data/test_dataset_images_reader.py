@@ -194,3 +194,11 @@ def test_a_fifo_lines_file_is_refused_by_import_culane(tmp_path, no_hang):
     os.mkfifo(tmp_path / "00000.lines.txt")
     with pytest.raises(LaneLabelError, match=r"00000.lines.txt: text file is a FIFO \(named pipe\), not a regular file"):
         read_culane_lines(tmp_path / "00000.lines.txt")
+
+
+def test_score_images_naming_a_fifo_is_refused(tmp_path, no_hang):
+    from cleanmap_train.scoring.inputs import InputError, open_inputs
+
+    os.mkfifo(tmp_path / "list.txt")
+    with pytest.raises(InputError, match=r"list.txt: file list is a FIFO \(named pipe\), not a regular file"):
+        open_inputs(tmp_path / "list.txt")
