@@ -52,7 +52,8 @@ def register(sub) -> None:
     r.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a config key")
     r.add_argument("--no-plots", action="store_true")
     r.add_argument("--overwrite", action="store_true", help="replace an --out directory that holds an earlier run")
-    r.set_defaults(func=_holding_out(run_reproduce, _reproduce_outputs), kept_on_write_failure=_kept)
+    r.set_defaults(func=_holding_out(run_reproduce, _reproduce_outputs), kept_on_write_failure=_kept,
+                   kept_on_interrupt=_kept_on_interrupt)
 
     u = fsub.add_parser("run", help="fuse your own local maps into a prior map",
                         description="Select local maps by confidence, align them to the prior, fuse, update; "
@@ -82,18 +83,25 @@ def register(sub) -> None:
     u.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a config key")
     u.add_argument("--overwrite", action="store_true",
                    help="replace the outputs of an earlier run (--out, the OSM and the report: all are deleted first)")
-    u.set_defaults(func=_holding_out(run_fusion, _run_outputs, files=True), kept_on_write_failure=_kept)
+    u.set_defaults(func=_holding_out(run_fusion, _run_outputs, files=True), kept_on_write_failure=_kept,
+                   kept_on_interrupt=_kept_on_interrupt)
 
 
-def _kept(args) -> str:
-    """What a run that could not write left: the outputs written before (never beside an earlier
-    run's, which ``--overwrite`` deleted first) and that it did not finish."""
+def _kept(args, room: bool = True) -> str:
+    """What a run that could not write (or, without ``room``, was interrupted) left: the outputs
+    written before (never beside an earlier run's, which ``--overwrite`` deleted first) and that it
+    did not finish."""
+    make_room = "make room and " if room else ""
     if args.fusion_command == "reproduce":
-        return f"the run did not finish ({args.out} holds part of it); make room and rerun with --overwrite"
+        return f"the run did not finish ({args.out} holds part of it); {make_room}rerun with --overwrite"
     written = [o.path.name for o in _run_outputs(args) if o.path.exists()]
     if not written:
-        return "the run did not finish; make room and run it again"
-    return f"kept {', '.join(written)} and no report: the run did not finish; make room and rerun with --overwrite"
+        return f"the run did not finish; {make_room}run it again"
+    return f"kept {', '.join(written)} and no report: the run did not finish; {make_room}rerun with --overwrite"
+
+
+def _kept_on_interrupt(args) -> str:
+    return _kept(args, room=False)
 
 
 def _engine_flags(p) -> None:

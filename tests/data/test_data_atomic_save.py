@@ -34,8 +34,8 @@ def test_a_save_killed_half_way_leaves_no_folder_and_the_rerun_writes_it(tmp_pat
     out = tmp_path / "synth"
     with monkeypatch.context() as m:
         m.setattr(datasets.Dataset, "save_to_disk", _cut_short("kill"))
-        with pytest.raises(KeyboardInterrupt):
-            main([*SYNTH, "--out", str(out)])
+        assert main([*SYNTH, "--out", str(out)]) == 130  # Ctrl-C: one line, exit 130
+    assert capsys.readouterr().err.splitlines()[-1].startswith("cleanmap data: interrupted (Ctrl-C)")
     assert list(tmp_path.iterdir()) == []  # no cut-short dataset, no temporary folder
     assert main([*SYNTH, "--out", str(out)]) == 0  # not refused as "not empty"
     assert len(datasets.load_from_disk(str(out))) == 4 and (out / "README.md").is_file()

@@ -139,9 +139,10 @@ def test_a_run_killed_while_writing_the_osm_leaves_no_map_that_looks_complete(os
         raise KeyboardInterrupt
 
     monkeypatch.setattr("lanelet2.io.writeRobust", killed)
-    with pytest.raises(KeyboardInterrupt):
-        main(["fusion", "run", "--prior", str(osm_path), "--local-maps", str(local), "--policy", "baseline",
-              "--out", str(tmp_path / "upd.geojson")])
+    assert main(["fusion", "run", "--prior", str(osm_path), "--local-maps", str(local), "--policy", "baseline",
+                 "--out", str(tmp_path / "upd.geojson")]) == 130  # Ctrl-C: one line, exit 130
+    assert capsys.readouterr().err.splitlines()[-1] == ("cleanmap fusion: interrupted (Ctrl-C); the run did not "
+                                                        "finish; run it again")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["local.geojson"]
     assert upd.write_lanelet2  # the module stays importable for the next run
 

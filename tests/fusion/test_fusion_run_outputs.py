@@ -90,9 +90,10 @@ def test_a_run_killed_after_overwrite_leaves_none_of_the_earlier_runs_files(osm_
         raise KeyboardInterrupt
 
     monkeypatch.setattr("cleanmap_train.fusion.io_geojson.write_lane_map", killed)
-    with pytest.raises(KeyboardInterrupt):
-        main(["fusion", "run", "--prior", str(osm_path), "--local-maps", str(local), "--policy", "baseline",
-              "--out", str(out), "--overwrite"])
+    assert main(["fusion", "run", "--prior", str(osm_path), "--local-maps", str(local), "--policy", "baseline",
+                 "--out", str(out), "--overwrite"]) == 130  # Ctrl-C: one line naming what was kept
+    assert capsys.readouterr().err.splitlines()[-1] == ("cleanmap fusion: interrupted (Ctrl-C); kept upd.osm and no "
+                                                        "report: the run did not finish; rerun with --overwrite")
     # the new map without a report: the run did not finish, and no earlier report sits beside it
     assert sorted(p.name for p in tmp_path.iterdir()) == ["local.geojson", "upd.osm"]
     assert (tmp_path / "upd.osm").read_text() != "earlier"
