@@ -205,7 +205,8 @@ def main(argv=None) -> int:
         print(f"\n{r['model']}: floor = vision {f['vision_pass']:.3f} s + prefix {f['prefix_pass']:.3f} s + "
               f"suffix/candidates {f['suffix_pass']:.3f} s = {f['total']:.3f} s per batch of {r['images']}; "
               f"(c) takes {r['seconds']['c_scorer']:.3f} s ({r['ratios']['c_over_floor']:.2f}x the floor); "
-              f"(a) parsed a number in {100 * r['generate_parse_rate']:.0f}% of answers (random weights); "
+              f"(a) parsed a number in {100 * r['generate_parse_rate']:.0f}% of answers "
+              f"({'random weights' if r['init'] == 'random' else 'pretrained LLM, untrained projector and LoRA'}); "
               f"ceiling of (c) with a free vision pass and prefix (suffix tokens alone): {r['ratios']['c_vs_a_ceiling']:.1f}x vs (a), "
               f"{r['ratios']['c_vs_b_ceiling']:.1f}x vs (b)")
     print(f"\nwrote {args.out}")
