@@ -7,11 +7,14 @@ says which link area a lane belongs to (a GeoJSON prior's ``link_area`` property
 A prior lane near two link areas goes to the first (in the order the local maps list them), with
 a note, so that every prior lane is updated by one link area only. Ground-truth lanes go to every
 area they come near (they are only measured against). A link area whose local maps hold no point
-has no box: it is listed in ``Partition.skipped`` with the reason.
+has no box: it is listed in ``Partition.skipped`` with the reason. A local map whose points are
+those of a local map of another link area (one traversal listed twice, the second time under a
+renamed area or id) would be fused into both, its lanes counted twice: it gets a note naming both.
 """
 
 from __future__ import annotations
 
+import hashlib
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -45,6 +48,23 @@ def group_local_maps(local_maps: list[LocalMap]) -> dict[str, list[LocalMap]]:
     return by_area
 
 
+def _copies_across_areas(local_maps: list[LocalMap]) -> list[str]:
+    """A note per local map whose points repeat a local map of another link area."""
+    first: dict[bytes, LocalMap] = {}
+    notes = []
+    for m in local_maps:
+        pts = np.ascontiguousarray(np.asarray(m.points, dtype=np.float64))
+        if not len(pts):
+            continue
+        key = hashlib.sha256(pts.tobytes()).digest()
+        seen = first.setdefault(key, m)
+        if seen is not m and seen.link_area != m.link_area:
+            notes.append(f"local map {m.id} (link area {m.link_area}) has the points of local map {seen.id} (link "
+                         f"area {seen.link_area}): one traversal in two link areas is fused into both and its lanes "
+                         "count twice; give each traversal once")
+    return notes
+
+
 def partition_link_areas(prior: list[LaneLine], local_maps: list[LocalMap], *,
                          prior_area: dict[str, str] | None = None, ground_truth: list[LaneLine] | None = None,
                          margin: float = 20.0) -> Partition:
@@ -54,6 +74,7 @@ def partition_link_areas(prior: list[LaneLine], local_maps: list[LocalMap], *,
         raise ValueError(f"margin must be >= 0 m, got {margin} (a finite number of metres)")
     prior_area = prior_area or {}
     part = Partition([], {})
+    part.notes.extend(_copies_across_areas(local_maps))
     for area_id, maps in group_local_maps(local_maps).items():
         pts = [m.points for m in maps if len(m.points)]
         if not pts:

@@ -81,3 +81,13 @@ def test_fuse_map_keeps_the_others_when_an_area_fails(prior, monkeypatch):
         == [("shift", "L0"), ("shift", "L1")]
     assert {k: v["status"] for k, v in good.properties.items()} == {
         "L0": "shifted", "L1": "shifted", "L2": "unchanged", "L3": "unchanged", "L4": NOT_IN_A_LINK_AREA}
+
+
+def test_a_traversal_copied_into_a_renamed_link_area_gets_a_note_naming_both(prior):
+    a1 = local("a1", "A", [0.0, 3.5])
+    copy = LocalMap("a1-copy", "A-renamed", a1.points.copy(), a1.image_index.copy(), [8.0])
+    part = partition_link_areas(prior, [a1, local("a2", "A", [0.1, 3.6]), copy], margin=5.0)
+    assert part.notes[0] == ("local map a1-copy (link area A-renamed) has the points of local map a1 (link area A): "
+                             "one traversal in two link areas is fused into both and its lanes count twice; give "
+                             "each traversal once")
+    assert partition_link_areas(prior, [a1, local("a2", "A", [0.1, 3.6])], margin=5.0).notes == []
