@@ -37,6 +37,8 @@ from tqdm.auto import tqdm
 from ..atomic import write_json
 from ..data.images import DatasetImages
 from ..factors import NUM_ANSWERS
+from ..jsonl import parse_json
+from ..paths import open_regular
 from ..scoring.loaders import load_scorer
 from ..scoring.settings import ScoringConfig
 from .targets import TeacherTargets
@@ -141,12 +143,13 @@ class TeacherCache:
     def _read_parts(self, directory: Path, key: str) -> dict[str, tuple[np.ndarray, float]]:
         found: dict[str, tuple[np.ndarray, float]] = {}
         for part in sorted(directory.glob("part-*.safetensors")):
-            try:
+            try:  # a regular file (a FIFO is refused, not waited on); its metadata through the JSON reader
+                open_regular(part, what="teacher-cache part").close()
                 with safe_open(str(part), framework="numpy") as f:
                     meta = f.metadata() or {}
                 arrays = load_file(str(part))
-                ids = json.loads(meta["ids"])
-                keys = tuple(json.loads(meta["factor_keys"]))
+                ids = parse_json(meta["ids"])
+                keys = tuple(parse_json(meta["factor_keys"]))
             except (SafetensorError, OSError, KeyError, json.JSONDecodeError, ValueError) as e:
                 raise TeacherCacheError(f"{part}: corrupt teacher-cache part ({e}); delete it to recompute") from None
             if meta.get("teacher_fingerprint") != self.fingerprint or meta.get("dataset_key") != key:

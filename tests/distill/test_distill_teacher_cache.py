@@ -69,3 +69,23 @@ def test_corrupt_parts_and_bad_rows_are_named(teacher_dir, small, tmp_path):
         cache.targets(broken, key="broken", source="broken")
     with pytest.raises(ValueError, match="no 'image' column"):
         cache.targets(small.remove_columns(["image"]), key="x")
+
+
+def test_a_part_with_deep_metadata_or_a_fifo_part_is_one_line(teacher_dir, small, tmp_path):
+    import os
+
+    from safetensors import safe_open
+    from safetensors.numpy import load_file, save_file
+
+    cache = TeacherCache(teacher_dir, tmp_path)
+    _, stats = cache.targets(small.select(range(2)))
+    part = next(iter(sorted(tmp_path.rglob("part-*.safetensors"))))
+    with safe_open(str(part), framework="numpy") as f:
+        meta = dict(f.metadata())
+    save_file(load_file(str(part)), str(part), metadata={**meta, "ids": "[" * 100_000})
+    with pytest.raises(TeacherCacheError, match=r"corrupt teacher-cache part \(line 1: not valid JSON \(nested deeper"):
+        TeacherCache(teacher_dir, tmp_path).targets(small.select(range(2)))
+    part.unlink()
+    os.mkfifo(part)  # nobody writes to it
+    with pytest.raises(TeacherCacheError, match=r"teacher-cache part is a FIFO \(named pipe\), not a regular file"):
+        TeacherCache(teacher_dir, tmp_path).targets(small.select(range(2)))
