@@ -97,9 +97,10 @@ def score_dataset(scorer, source, out_file: str | Path, *, progress: bool = True
         rows_in_file, duplicates = None, found.duplicates
         if state.is_main_process:
             # retried rows were appended beside their error rows: one row per id again
-            merged = merge_shards(out, rewrite=bool(found.error_ids))
+            rewrite = bool(found.error_ids)
+            merged = merge_shards(out, rewrite=rewrite)
             rows_in_file = merged["rows"]
-            if merged["merged_shards"]:  # the merge rewrote the file, one row per id
+            if merged["merged_shards"] or rewrite:  # the merge rewrote the file, one row per id
                 duplicates = ()
     state.wait_for_everyone()
     return ScoreSummary(str(out), len(inputs), len(share) - len(todo), scored, errors, rows_in_file,

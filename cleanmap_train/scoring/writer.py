@@ -168,7 +168,7 @@ def scan_output_ids(out: str | Path) -> OutputIds:
         for row in rows:
             ok = row.get("error") is None
             # a retry of an error row is no repeat; a second row of a scored id is
-            if row["id"] in scored or (row["id"] in ids and not ok):
+            if row["id"] in scored:
                 repeated[row["id"]] = None
                 extra += 1
             ids.add(row["id"])
