@@ -155,6 +155,11 @@ def test_a_rerun_retries_error_rows_and_says_how_many(layout, tmp_path, monkeypa
     rows = [json.loads(x) for x in out.read_text().splitlines()]
     assert [r["id"] for r in rows] == ["r0", "r1", "r2"]  # one row per id, in its first place
     assert rows[0]["factors"] == {"visibility": 5} and "leads outside" in rows[1]["error"] and "error" not in rows[2]
+    with out.open("a") as f:  # a killed retry's second error row for r1: a try, not a duplicate
+        f.write(json.dumps({"id": "r1", "error": "an earlier try"}) + "\n")
     assert main([*base, "--allow-absolute-paths"]) == 0
-    assert "scored 0 images (1 unreadable, 2 already written, 1 error row tried again)" in capsys.readouterr().out
-    assert len(out.read_text().splitlines()) == 3
+    printed = capsys.readouterr()
+    assert "scored 0 images (1 unreadable, 2 already written, 1 error row tried again)" in printed.out
+    assert "more than once" not in printed.err
+    rows = [json.loads(x) for x in out.read_text().splitlines()]
+    assert [r["id"] for r in rows] == ["r0", "r1", "r2"] and "leads outside" in rows[1]["error"]
