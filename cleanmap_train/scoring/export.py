@@ -117,6 +117,8 @@ def _write_and_verify(src: Path, out: Path, write, reference, parity_cfg: Scorin
         try:
             write(tmp)
         except (RuntimeError, ValueError, SafetensorError) as e:  # a writer's refusal (safetensors, transformers)
+            if atomic.write_failure_cause(e) is not None:
+                raise  # a full disk: the CLI's one line for every output
             text = " ".join(str(e).split()) or type(e).__name__
             raise ExportError(f"{out}: cannot write the export of {src}: {text[:300]}; nothing was written") from None
         report["weights"] = _check_self_contained(tmp, needs_tokenizer=needs_tokenizer)
