@@ -214,6 +214,9 @@ class CleanMapModel(nn.Module):
         #: True once a training stage has changed the tower's weights (the first stage with
         #: ``pretrain.train_tower``): its saves then hold the tower instead of naming its source
         self.tower_trained = False
+        #: where a packaged LLM's weights came from (:attr:`.packaged_llm.ConvertedLLM.source`), recorded
+        #: by every save so that the directory opens only with that file and its card names it
+        self.llm_source: dict | None = None
         self.vision_tower.requires_grad_(trainable and not config.vision.frozen)
         self.projector.requires_grad_(trainable)
         self.train(trainable)
@@ -268,7 +271,10 @@ class CleanMapModel(nn.Module):
         tower = create_tower(cfg.vision, pretrained=init != "random")
         llm = build_llm(cfg, "random" if init == "pretrained_tower" else init)
         tokenizer = load_tokenizer(cfg.template, llm_source(cfg) if cfg.template.tokenizer == "llm" else None)
-        return cls(cfg, init, tower, llm, tokenizer)
+        model = cls(cfg, init, tower, llm, tokenizer)
+        if init == "pretrained" and cfg.llm.pretrained_package:
+            model.llm_source = converted_llm(cfg.llm.pretrained_package, cfg.llm.config).source
+        return model
 
     def save_pretrained(self, directory: str | Path, include_base: bool = False) -> Path:
         """Write a model directory (see the module docstring); returns it.
@@ -304,8 +310,12 @@ class CleanMapModel(nn.Module):
         data = self.config.to_dict()
         data["weights"] = dict(weights, init=self.init)
         if self.init != "random" and self.config.vision.pretrained_package:
-            # where the tower's weights came from (package, version, licence): the model card names it
+            # where the tower's weights came from (package, version, licence, the file's SHA-256): the
+            # model card names it, and a directory that names the package opens only with that file
             data["weights"]["vision_tower_source"] = weights_provenance(self.config.vision)
+        if self.llm_source:
+            # the same for the LLM: package, version, licence, upstream model, quantisation, SHA-256
+            data["weights"]["llm_source"] = self.llm_source
         atomic.write_json(d / CONFIG_NAME, data)
         return d
 
@@ -351,8 +361,14 @@ class CleanMapModel(nn.Module):
             tower = create_tower(cfg.vision, pretrained=False)
             _load_strict(tower, own("vision_tower"))
         else:
+            if cfg.vision.pretrained_package:  # the package's file must be the one it was trained with
+                _same_file(weights.get("vision_tower_source"), weights_provenance(cfg.vision), "vision", cfg_path)
             tower = create_tower(cfg.vision, pretrained=True)
         base_dir = own("llm_base") if weights.get("llm_base") else None
+        if base_dir is None and cfg.llm.pretrained_package:
+            converted = converted_llm(cfg.llm.pretrained_package, cfg.llm.config)
+            _same_file(weights.get("llm_source"), converted.source, "llm", cfg_path)
+            base_dir = converted.directory
         try:
             llm = build_llm(cfg, "pretrained", source=base_dir)
         except (OSError, ValueError, RuntimeError, SafetensorError) as e:  # corrupt or mismatched: one line
@@ -371,8 +387,10 @@ class CleanMapModel(nn.Module):
             if weights.get("vision_tower") and init == "pretrained" and cfg.vision.frozen:
                 cfg.vision.pretrained_path = str((d / weights["vision_tower"]).resolve())
         try:
-            return cls(cfg, init, tower, llm, tokenizer, projector_state=projector_state,
-                       adapter_dir=adapter_dir, trainable=trainable, lora=not merged)
+            model = cls(cfg, init, tower, llm, tokenizer, projector_state=projector_state,
+                        adapter_dir=adapter_dir, trainable=trainable, lora=not merged)
+            model.llm_source = weights.get("llm_source")
+            return model
         except (OSError, ValueError, RuntimeError, SafetensorError) as e:  # a corrupt adapter, a wrong shape
             if isinstance(e, ModelDirectoryError):
                 raise
@@ -494,6 +512,18 @@ class CleanMapModel(nn.Module):
 
     def trainable_parameter_names(self) -> list[str]:
         return [n for n, p in self.named_parameters() if p.requires_grad]
+
+
+def _same_file(recorded: dict | None, current: dict | None, part: str, cfg_path: Path) -> None:
+    """A directory that names a package's weights (instead of holding them) opens only with the file
+    it was trained with: the SHA-256 ``save_pretrained`` recorded must be the installed file's."""
+    if not recorded or not current or "sha256" not in recorded or recorded["sha256"] == current.get("sha256"):
+        return
+    raise ModelDirectoryError(
+        f"{cfg_path}: its {part} weights come from {recorded.get('package')} {recorded.get('version')} (file "
+        f"{Path(str(recorded.get('file'))).name}, sha256 {recorded['sha256'][:12]}...), but the installed "
+        f"{current.get('package')} {current.get('version')} has another file (sha256 {current['sha256'][:12]}...); "
+        f"install {recorded.get('package')}=={recorded.get('version')}, or use an export, which holds its weights")
 
 
 def _plain(state: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:

@@ -30,14 +30,13 @@ serializable"); the plain directory is what every later load (training, scoring,
 from __future__ import annotations
 
 import fcntl
-import hashlib
 import json
 import os
 from dataclasses import dataclass
 from pathlib import Path
 
 from .. import atomic
-from .packaged_weights import PackagedWeightsError, WeightsSource, find_package_weights
+from .packaged_weights import PackagedWeightsError, WeightsSource, file_sha256, find_package_weights
 
 GGUF_SUFFIX = ".gguf"
 #: The provenance file inside a converted directory.
@@ -71,14 +70,6 @@ def cache_home() -> Path:
         return Path(os.environ[CACHE_ENV])
     base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
     return Path(base) / "cleanmap_train"
-
-
-def file_sha256(path: Path, chunk: int = 1 << 22) -> str:
-    digest = hashlib.sha256()
-    with open(path, "rb") as f:
-        while block := f.read(chunk):
-            digest.update(block)
-    return digest.hexdigest()
 
 
 def find_package_llm(package: str) -> WeightsSource:

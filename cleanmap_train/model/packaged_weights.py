@@ -20,6 +20,7 @@ Key layouts (:data:`KEY_MAPPINGS`):
 
 from __future__ import annotations
 
+import hashlib
 import re
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -31,6 +32,15 @@ from torch import nn
 
 #: Suffixes of a weights file inside a package.
 WEIGHT_SUFFIXES = (".safetensors", ".pth", ".pt", ".bin")
+
+
+def file_sha256(path: Path, chunk: int = 1 << 22) -> str:
+    """The SHA-256 of a file's bytes (hex): what a saved model records of a packaged file."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        while block := f.read(chunk):
+            digest.update(block)
+    return digest.hexdigest()
 
 
 class PackagedWeightsError(ValueError):

@@ -21,7 +21,7 @@ from timm.layers import resample_abs_pos_embed
 from torch import nn
 
 from .configs import VisionConfig
-from .packaged_weights import convert_keys, find_package_weights
+from .packaged_weights import convert_keys, file_sha256, find_package_weights
 
 
 def torch_dtype(name: str) -> torch.dtype:
@@ -84,8 +84,12 @@ def pretrained_weights_file(cfg: VisionConfig) -> Path:
 
 
 def weights_provenance(cfg: VisionConfig) -> dict[str, str] | None:
-    """Package, version, licence and file of a packaged tower (for config.json and the model card)."""
-    return find_package_weights(cfg.pretrained_package).to_dict() if cfg.pretrained_package else None
+    """Package, version, licence, file and the file's SHA-256 of a packaged tower (for config.json,
+    the model card, and the check that a saved model opens with the tower it was trained with)."""
+    if not cfg.pretrained_package:
+        return None
+    source = find_package_weights(cfg.pretrained_package)
+    return dict(source.to_dict(), sha256=file_sha256(source.file))
 
 
 def use_ln_vision(tower: nn.Module, cfg: VisionConfig) -> None:
