@@ -1,4 +1,4 @@
-"""Fixtures shared by every test package: a second process that holds an output's lock."""
+"""Fixtures shared by every test package: a second process that holds an output's lock, an MLLM's scores as one matrix."""
 
 from __future__ import annotations
 
@@ -55,3 +55,18 @@ def _wait_for(condition, what: str, proc, timeout: float = 240.0) -> None:
 def wait_for():
     """``wait_for(condition, what, proc, timeout=240)``: wait on a second process's progress."""
     return _wait_for
+
+
+def _score_matrix(model, images, factors_set: str = "clear_day"):
+    import numpy as np
+
+    from cleanmap_train.scoring import Scorer, ScoringConfig
+
+    rows = Scorer(model, ScoringConfig(factors_set=factors_set), device="cpu").score_images(images)
+    return np.array([[p for k in sorted(r["distributions"]) for p in r["distributions"][k]] + [r["c_l"]] for r in rows])
+
+
+@pytest.fixture
+def score_matrix():
+    """``score_matrix(model, images)``: an MLLM's answer distributions and C_L per image, one row each."""
+    return _score_matrix

@@ -8,34 +8,13 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-import pyarrow as pa
 import pytest
+from data_helpers import bare_dataset
 from PIL import Image
 
 from cleanmap_train.cli import main
-from cleanmap_train.data.schema import empty_row, validate_dataset
-from cleanmap_train.data.synth import rows_to_dataset
+from cleanmap_train.data.schema import validate_dataset
 from cleanmap_train.scoring.inputs import UnreadableImage, open_inputs
-
-
-def bare_dataset(out: Path, paths: list[str]) -> Path:
-    """A ``save_to_disk`` folder whose row ``k`` has id ``r{k}`` and image ``{"bytes": None, "path":
-    paths[k]}`` (``save_to_disk`` embeds the bytes of a path it can read, so the arrow file is
-    rewritten, as a hand-made dataset would be)."""
-    rows = []
-    for k in range(len(paths)):
-        row = empty_row()
-        row.update(id=f"r{k}", image={"bytes": b"replaced below by a bare path", "path": None})
-        rows.append(row)
-    rows_to_dataset(rows).save_to_disk(str(out))
-    (arrow,) = out.glob("data-*.arrow")
-    table = pa.ipc.open_stream(arrow.read_bytes()).read_all()
-    field = table.schema.field("image")
-    bare = pa.array([{"bytes": None, "path": p} for p in paths], type=field.type)
-    table = table.set_column(table.schema.get_field_index("image"), field, bare)
-    with pa.OSFile(str(arrow), "wb") as sink, pa.ipc.new_stream(sink, table.schema) as writer:
-        writer.write_table(table)
-    return out
 
 
 @pytest.fixture()

@@ -5,36 +5,15 @@ validate`` applies, and open only regular files (a FIFO or a device is refused, 
 from __future__ import annotations
 
 import os
-from pathlib import Path
 
 import datasets
-import pyarrow as pa
 import pytest
 import torch
+from data_helpers import bare_dataset
 from PIL import Image
 
 from cleanmap_train.data.images import DatasetImages, ImageDecodeError, load_image
-from cleanmap_train.data.schema import empty_row
-from cleanmap_train.data.synth import rows_to_dataset
 from cleanmap_train.paths import NotARegularFile, PathOutsideRoot, open_regular, read_regular
-
-
-def bare_dataset(out: Path, paths: list[str]) -> Path:
-    """A ``save_to_disk`` folder whose row ``k`` has id ``r{k}`` and only the image path ``paths[k]``."""
-    rows = []
-    for k in range(len(paths)):
-        row = empty_row()
-        row.update(id=f"r{k}", image={"bytes": b"replaced below by a bare path", "path": None}, visibility=5)
-        rows.append(row)
-    rows_to_dataset(rows).save_to_disk(str(out))
-    (arrow,) = out.glob("data-*.arrow")
-    table = pa.ipc.open_stream(arrow.read_bytes()).read_all()
-    field = table.schema.field("image")
-    bare = pa.array([{"bytes": None, "path": p} for p in paths], type=field.type)
-    table = table.set_column(table.schema.get_field_index("image"), field, bare)
-    with pa.OSFile(str(arrow), "wb") as sink, pa.ipc.new_stream(sink, table.schema) as writer:
-        writer.write_table(table)
-    return out
 
 
 @pytest.fixture()
@@ -43,7 +22,7 @@ def bare(tmp_path):
     row 2 ``inside.png`` (green, in the dataset's folder); the working directory holds a red
     ``inside.png`` of its own."""
     Image.new("RGB", (8, 6), (200, 10, 10)).save(tmp_path / "outside.png")
-    ds_dir = bare_dataset(tmp_path / "ds", [str(tmp_path / "outside.png"), "../outside.png", "inside.png"])
+    ds_dir = bare_dataset(tmp_path / "ds", [str(tmp_path / "outside.png"), "../outside.png", "inside.png"], visibility=5)
     Image.new("RGB", (8, 6), (10, 200, 10)).save(ds_dir / "inside.png")
     cwd = tmp_path / "cwd"
     cwd.mkdir()
@@ -98,7 +77,7 @@ def test_training_readers_and_the_feature_cache_apply_the_rule(bare, monkeypatch
 def test_the_feature_cache_key_of_a_device_is_refused_not_read(tmp_path):
     from cleanmap_train.train.feature_cache import FeatureCache, extract_features
 
-    ds_dir = bare_dataset(tmp_path / "ds", ["/dev/zero"])
+    ds_dir = bare_dataset(tmp_path / "ds", ["/dev/zero"], visibility=5)
 
     class OneProcess:
         process_index, num_processes, is_main_process = 0, 1, True
@@ -179,7 +158,7 @@ def test_a_dataset_row_naming_a_fifo_is_refused_by_score_and_validate(tmp_path, 
     from cleanmap_train.data.schema import validate_dataset
     from cleanmap_train.scoring.inputs import UnreadableImage, open_inputs
 
-    ds_dir = bare_dataset(tmp_path / "ds", ["pipe.png"])
+    ds_dir = bare_dataset(tmp_path / "ds", ["pipe.png"], visibility=5)
     os.mkfifo(ds_dir / "pipe.png")  # nobody writes to it
     inputs = open_inputs(ds_dir)
     with pytest.raises(UnreadableImage, match=r"row 0 \(id 'r0'\): cannot read image: .*pipe.png: image is a FIFO"):

@@ -14,8 +14,8 @@ from safetensors import safe_open
 from cleanmap_train.model import CleanMapModel, load_architecture
 from cleanmap_train.model.hf_vlm import HFVLMModel
 from cleanmap_train.model.hf_vlm_config import load_hf_vlm_architecture
-from cleanmap_train.model.tied import check_tied_embeddings, untied_state
-from cleanmap_train.scoring import Scorer, ScoringConfig, export_checkpoint, load_scorer
+from cleanmap_train.model.tied import check_tied_embeddings, embeddings_tied, untied_state
+from cleanmap_train.scoring import ScoringConfig, export_checkpoint, load_scorer
 from cleanmap_train.scoring.export import probe_images
 
 TIED = {"llm": {"config": {"tie_word_embeddings": True}}}
@@ -33,16 +33,7 @@ def tied_model(modules_to_save=(), seed=0) -> CleanMapModel:
 
 
 def is_tied(model: CleanMapModel) -> bool:
-    base = model.base_llm
-    return base.get_output_embeddings().weight is base.get_input_embeddings().weight
-
-
-CLEAR_DAY = ScoringConfig(factors_set="clear_day")
-
-
-def distributions(model, images):
-    rows = Scorer(model, CLEAR_DAY, device="cpu").score_images(images)
-    return np.array([[p for k in sorted(r["distributions"]) for p in r["distributions"][k]] + [r["c_l"]] for r in rows])
+    return embeddings_tied(model.base_llm)
 
 
 def stored_keys(path) -> set[str]:
@@ -51,22 +42,22 @@ def stored_keys(path) -> set[str]:
 
 
 @pytest.mark.parametrize("modules_to_save", [(), ("embed_tokens", "lm_head")])
-def test_every_save_path_writes_one_copy_and_restores_the_tie(tmp_path, modules_to_save):
+def test_every_save_path_writes_one_copy_and_restores_the_tie(tmp_path, modules_to_save, score_matrix):
     model = tied_model(modules_to_save)
     assert is_tied(model)  # peft keeps a trained embedding and head one matrix (ensure_weight_tying)
     images = probe_images(2)
-    before = distributions(model, images)
+    before = score_matrix(model, images)
     for name, include_base in (("checkpoint", False), ("export", True)):
         d = model.save_pretrained(tmp_path / name, include_base=include_base)
         keys = stored_keys(d / "llm_base" / "model.safetensors")
         assert "model.embed_tokens.weight" in keys and "lm_head.weight" not in keys  # one copy on disk
         loaded = CleanMapModel.from_pretrained(d)
         assert is_tied(loaded)
-        np.testing.assert_array_equal(distributions(loaded, images), before)
+        np.testing.assert_array_equal(score_matrix(loaded, images), before)
     model.merge_lora()
     merged = CleanMapModel.from_pretrained(model.save_pretrained(tmp_path / "merged"))
     assert is_tied(merged) and merged.lora_merged
-    np.testing.assert_allclose(distributions(merged, images), before, atol=1e-6, rtol=0)
+    np.testing.assert_allclose(score_matrix(merged, images), before, atol=1e-6, rtol=0)
 
 
 def test_a_shared_tensor_other_than_the_tied_head_is_refused():

@@ -10,23 +10,15 @@ import pytest
 from safetensors import safe_open
 
 from cleanmap_train.model import CleanMapModel
-from cleanmap_train.scoring import Scorer, ScoringConfig, export_checkpoint, load_scorer
+from cleanmap_train.model.tied import embeddings_tied
+from cleanmap_train.scoring import ScoringConfig, export_checkpoint, load_scorer
 from cleanmap_train.scoring.export import probe_images
 from cleanmap_train.train import train
 from cleanmap_train.train.checkpoint import list_checkpoints
 
 
 def is_tied(model: CleanMapModel) -> bool:
-    base = model.base_llm
-    return base.get_output_embeddings().weight is base.get_input_embeddings().weight
-
-
-CLEAR_DAY = ScoringConfig(factors_set="clear_day")
-
-
-def distributions(model, images):
-    rows = Scorer(model, CLEAR_DAY, device="cpu").score_images(images)
-    return np.array([[p for k in sorted(r["distributions"]) for p in r["distributions"][k]] + [r["c_l"]] for r in rows])
+    return embeddings_tied(model.base_llm)
 
 
 @pytest.fixture
@@ -40,7 +32,7 @@ def tied_recipe(tiny_recipe):
 
 
 @pytest.mark.slow
-def test_tied_llm_trains_resumes_exports_and_scores(tmp_path, dataset_dir, tied_recipe):
+def test_tied_llm_trains_resumes_exports_and_scores(tmp_path, dataset_dir, tied_recipe, score_matrix):
     first = train(tied_recipe(tmp_path / "run", dataset_dir, max_steps=4, save_steps=2))
     assert [p.name for p in list_checkpoints(tmp_path / "run")] == ["checkpoint-2", "checkpoint-4"]
     resumed_dir = tmp_path / "resumed"
@@ -53,7 +45,7 @@ def test_tied_llm_trains_resumes_exports_and_scores(tmp_path, dataset_dir, tied_
     b = CleanMapModel.from_pretrained(second.final_dir)
     assert is_tied(a) and is_tied(b)
     images = probe_images(2)
-    np.testing.assert_allclose(distributions(a, images), distributions(b, images), atol=1e-5, rtol=0)
+    np.testing.assert_allclose(score_matrix(a, images), score_matrix(b, images), atol=1e-5, rtol=0)
     for merge in (False, True):
         out = tmp_path / f"export-{merge}"
         report = export_checkpoint(first.final_dir, out, merge_lora=merge, device="cpu")
@@ -62,4 +54,4 @@ def test_tied_llm_trains_resumes_exports_and_scores(tmp_path, dataset_dir, tied_
             assert "lm_head.weight" not in f.keys() and "model.embed_tokens.weight" in f.keys()
         exported = load_scorer(out, ScoringConfig(factors_set="clear_day", device="cpu"))
         assert is_tied(exported.model)
-        np.testing.assert_allclose(distributions(exported.model, images), distributions(a, images), atol=1e-5, rtol=0)
+        np.testing.assert_allclose(score_matrix(exported.model, images), score_matrix(a, images), atol=1e-5, rtol=0)
