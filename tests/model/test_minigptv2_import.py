@@ -79,8 +79,8 @@ def test_converted_model_equals_hand_assembled_minigptv2(imported):
     model = CleanMapModel.from_pretrained(out)
     px = model.pixel_values([Image.new("RGB", (90, 70), (120, 60, 30))])
     batch = model.tokenize([QUESTION], ["7"])
-    with torch.no_grad():
-        ours = model(px, **batch).logits
+    with torch.no_grad():  # every position's logits: the teacher-forced pass without labels
+        ours = model(px, **{k: v for k, v in batch.items() if k != "labels"}).logits
     ref, ref_ids = reference_logits(a, px, QUESTION, "7")
     text_ids = batch["input_ids"][0][~batch["image_mask"][0]].tolist()
     assert text_ids == ref_ids  # BOS, "[INST] <Img>", "</Img> [vqa] ... [/INST]", answer, EOS as MiniGPT-v2 builds them

@@ -257,3 +257,21 @@ def test_merge_lora_saves_and_opens_without_peft(tmp_path):
         torch.testing.assert_close(back(px, **batch).logits, before, atol=1e-5, rtol=0)
     with pytest.raises(ValueError, match="no adapter to train"):
         CleanMapModel.from_pretrained(d, trainable=True)
+
+
+def test_answer_token_head_gives_transformers_loss(tiny):
+    """Training computes the LM head only at the answer tokens: the same loss as transformers' own
+    over every position, with and without ``num_items_in_batch``."""
+    images = [Image.new("RGB", (60, 50), (90, 90, 90)), Image.new("RGB", (40, 70), (200, 180, 20))]
+    prompts = [FACTORS["visibility"].prompt, LANE_CLARITY_PROMPT]
+    inputs = tiny.build_inputs(images, prompts, ["10", "clear"])
+    batch = tiny.tokenize(prompts, ["10", "clear"])
+    px = tiny.pixel_values(images)
+    with torch.no_grad():
+        full = tiny.llm(**inputs).loss
+        ours = tiny(px, **batch)
+        summed = tiny(px, **batch, num_items_in_batch=1).loss
+    n_answer = int((batch["labels"][:, 1:] != -100).sum())
+    assert ours.logits.shape == (n_answer, tiny.llm.config.vocab_size)
+    torch.testing.assert_close(ours.loss, full, atol=1e-5, rtol=0)
+    torch.testing.assert_close(summed, full * n_answer, atol=1e-4, rtol=0)
