@@ -30,6 +30,8 @@ from pathlib import Path
 import torch
 from torch import nn
 
+from ..config import ConfigError
+
 #: Suffixes of a weights file inside a package.
 WEIGHT_SUFFIXES = (".safetensors", ".pth", ".pt", ".bin")
 
@@ -43,8 +45,9 @@ def file_sha256(path: Path, chunk: int = 1 << 22) -> str:
     return digest.hexdigest()
 
 
-class PackagedWeightsError(ValueError):
-    """The package is not installed, has no single weights file, or its keys do not convert."""
+class PackagedWeightsError(ConfigError):
+    """The package is not installed, has no single weights file, its file is unreadable, or its keys
+    do not convert: a set-up error, one line from the command line (a :class:`ConfigError`)."""
 
 
 @dataclass(frozen=True)

@@ -21,7 +21,7 @@ from timm.layers import resample_abs_pos_embed
 from torch import nn
 
 from .configs import VisionConfig
-from .packaged_weights import convert_keys, file_sha256, find_package_weights
+from .packaged_weights import PackagedWeightsError, convert_keys, file_sha256, find_package_weights
 
 
 def torch_dtype(name: str) -> torch.dtype:
@@ -43,8 +43,11 @@ def create_tower(cfg: VisionConfig, pretrained: bool) -> nn.Module:
         path = pretrained_weights_file(cfg)
         try:
             state = timm.models.load_state_dict(str(path), weights_only=True)  # never unpickle
-        except Exception as e:  # corrupt or foreign file
-            raise ValueError(f"vision weights {path}: cannot read weights: {e}") from None
+        except Exception as e:  # noqa: BLE001 - corrupt, truncated, empty or foreign file
+            why = " ".join(str(e).split())[:300] or type(e).__name__
+            size = path.stat().st_size if path.is_file() else 0
+            error = PackagedWeightsError if cfg.pretrained_package else ValueError
+            raise error(f"vision weights {path} ({size} bytes): cannot read weights: {why}") from None
         with torch.device("meta"):  # the target's structure and grid, without allocating a tower
             ref = timm.create_model(cfg.model_name, pretrained=False, **kwargs)
         state = convert_keys(cfg.weights_format, state, ref, f"vision weights {path}")

@@ -140,3 +140,22 @@ def test_the_installed_package_gives_imagenet_lite0():
     assert torch.equal(state["bn2.running_var"], raw["_bn1.running_var"])
     assert len(raw) == 296 and tuple(raw["_fc.weight"].shape) == (1000, 1280)  # the ImageNet head, dropped
     assert "classifier.weight" not in state and len(state) == 294
+
+
+@pytest.mark.parametrize("content", [b"", b"PK\x03\x04" + b"\x00" * 40])
+def test_an_empty_or_truncated_package_file_is_one_config_line(tmp_path, monkeypatch, content):
+    from cleanmap_train.config import ConfigError
+    from cleanmap_train.model import vision
+    from cleanmap_train.model.packaged_weights import WeightsSource
+
+    bad = tmp_path / "weights.pth"
+    bad.write_bytes(content)
+    monkeypatch.setattr(vision, "find_package_weights",
+                        lambda package: WeightsSource(package, "0.1", "Apache-2.0", bad))
+    cfg = VisionConfig(model_name="efficientnet_lite0", image_size=64, pretrained_package="some-weights",
+                       weights_format="efficientnet_pytorch")
+    with pytest.raises(PackagedWeightsError) as e:
+        create_tower(cfg, pretrained=True)
+    text = str(e.value)
+    assert isinstance(e.value, ConfigError)  # the command line prints it as one line, exit 2
+    assert f"({len(content)} bytes): cannot read weights: " in text and not text.endswith(": ") and "\n" not in text
