@@ -29,6 +29,7 @@ serializable"); the plain directory is what every later load (training, scoring,
 
 from __future__ import annotations
 
+import contextlib
 import fcntl
 import json
 import os
@@ -107,10 +108,8 @@ def gguf_metadata(path: Path) -> dict:
             out[key] = value
     file_type = out.get("general.file_type")
     if isinstance(file_type, int):
-        try:
+        with contextlib.suppress(ValueError):  # a file type newer than this gguf release: keep its number
             out["general.file_type"] = gguf.LlamaFileType(file_type).name
-        except ValueError:
-            pass
     out["tensor_types"] = sorted({t.tensor_type.name for t in reader.tensors})
     out["n_tensors"] = len(reader.tensors)
     return out

@@ -36,7 +36,7 @@ from safetensors import SafetensorError
 
 from .. import atomic
 from ..config import to_dict
-from ..model.mllm import is_quantized
+from ..model.llm import is_quantized
 from ..plugins import entry_points
 from .loaders import CONFIG_NAME, MLLM_MODEL_TYPE, UNVERIFIED_NAME, load_scorer, open_mllm, read_model_config
 from .model_card import write_model_card

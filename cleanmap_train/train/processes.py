@@ -16,7 +16,7 @@ process draws its own LoRA-dropout masks (docs/training.md, "Several processes a
 
 The caller (``cleanmap train``) holds the output's lock; the processes inherit it
 (:func:`cleanmap_train.distributed.launch_processes`). A process whose write the storage refuses
-reports it (:func:`write_failure_report`) instead of a traceback, and the caller raises the first
+reports it (:mod:`.failure_reports`) instead of a traceback, and the caller raises the first
 report as one :class:`~cleanmap_train.atomic.OutputWriteError` line.
 """
 
@@ -30,40 +30,13 @@ from pathlib import Path
 from ..atomic import OutputWriteError
 from ..config import save_yaml
 from ..distributed import launch_processes
+from .failure_reports import clear_failure_reports, read_failure_reports
 from .result import SUMMARY_NAME, TrainResult
 
 #: The recipe the started processes read, in the output directory while they run.
 RECIPE_NAME = ".processes-recipe.yaml"
 #: The module the started processes run (``python -m``).
 MODULE = "cleanmap_train.train.split_process"
-#: Where a started process reports a write the storage refused (in the output directory).
-FAILURE_GLOB = ".process-*-failed.json"
-
-
-def write_failure_report(out: Path, rank: int, error: Exception, cause: str | None) -> None:
-    """Record a started process's refused write (``{"rank", "error", "errno"}``) for the caller;
-    best effort (the disk may be full: a report that cannot be written is left out)."""
-    filename = getattr(error, "filename", None) or out
-    message = str(error) if isinstance(error, OutputWriteError) else f"{filename}: cannot write ({cause})"
-    try:
-        (out / f".process-{rank}-failed.json").write_text(json.dumps(
-            {"rank": rank, "error": message, "errno": getattr(error, "errno", None)}))
-    except OSError:
-        pass
-
-
-def _failure_reports(out: Path) -> list[dict]:
-    """The reports of :func:`write_failure_report` in ``out``, by rank; removes them."""
-    reports = []
-    for p in sorted(out.glob(FAILURE_GLOB)):
-        try:
-            reports.append(json.loads(p.read_text()))
-        except (OSError, ValueError):
-            pass
-        p.unlink(missing_ok=True)
-    return sorted(reports, key=lambda r: r.get("rank", 0))
-
-
 def train_in_processes(recipe, resume, n: int):
     """Train ``recipe`` in ``n`` processes started here; their :class:`~.result.TrainResult`.
 
@@ -79,13 +52,12 @@ def train_in_processes(recipe, resume, n: int):
     args = ["--recipe", str(path)]
     if resume is not None:
         args += ["--resume", "true" if resume is True else str(resume)]
-    for p in out.glob(FAILURE_GLOB):  # reports of an earlier run
-        p.unlink()
+    clear_failure_reports(out)  # reports of an earlier run
     try:
         rc = launch_processes(n, MODULE, args, threads=1)
     finally:
         path.unlink(missing_ok=True)
-    reports = _failure_reports(out)
+    reports = read_failure_reports(out)
     if rc != 0 and reports:  # the storage refused a write: one line (cli.write_failure_line adds what was kept)
         first = reports[0]
         raise OutputWriteError(first["error"], first.get("errno"))

@@ -8,7 +8,7 @@ module reads the recipe and trains with :func:`cleanmap_train.train.loop.train_s
 
 A write the storage refuses (a full disk, a file-size limit) is the command's one line, not a
 traceback of each process: the process writes what failed to ``OUTPUT_DIR/.process-<rank>-failed.json``
-(:func:`cleanmap_train.train.processes.write_failure_report`) and exits 1; the command raises it as
+(:func:`cleanmap_train.train.failure_reports.write_failure_report`) and exits 1; the command raises it as
 one :class:`~cleanmap_train.atomic.OutputWriteError` once every process has stopped. The other
 processes then fail in their next collective (the peer is gone); such a failure, after another
 process's report, is no traceback either.
@@ -22,8 +22,8 @@ import sys
 from pathlib import Path
 
 from ..atomic import OutputWriteError, write_failure_cause
+from .failure_reports import FAILURE_GLOB, write_failure_report
 from .loop import train_split_process
-from .processes import FAILURE_GLOB, write_failure_report
 from .recipe import load_recipe
 
 

@@ -199,7 +199,7 @@ def test_pretrained_init_errors(tmp_path):
         create_tower(load_architecture("tiny", {"vision.pretrained_path": str(tmp_path / "corrupt.safetensors")}).vision, True)
     # an LLM directory with a different architecture: the config check names the key
     _tiny_llama_dir(load_architecture("tiny", {"llm.config.num_hidden_layers": 2}), tmp_path / "llm2")
-    from cleanmap_train.model.mllm import build_llm
+    from cleanmap_train.model.llm import build_llm
     with pytest.raises(ValueError, match="num_hidden_layers"):
         build_llm(load_architecture("tiny", {"llm.name_or_path": str(tmp_path / "llm2")}), "pretrained")
     with pytest.raises(ValueError, match="llm.name_or_path"):

@@ -14,7 +14,7 @@ import pytest
 import torch
 
 from cleanmap_train.cli import main
-from cleanmap_train.model.mllm import build_llm
+from cleanmap_train.model.llm import build_llm
 from cleanmap_train.model.trust import ModelDirectoryError, UntrustedModelError
 from cleanmap_train.scoring import load_scorer
 from cleanmap_train.scoring.loaders import UNVERIFIED_NAME
