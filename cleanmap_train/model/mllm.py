@@ -41,7 +41,7 @@ from .. import atomic
 from ..config import read_json
 from ..paths import PathOutsideRoot, inside
 from .configs import CleanMapConfig, architecture_mismatches, config_from_dict
-from .llm import INITS, Init, base_state_dict, build_llm, is_quantized, llm_source
+from .llm import INITS, Init, base_state_dict, build_llm, is_quantized
 from .packaged_llm import converted_llm
 from .projector import LinearProjector
 from .template import IGNORE_INDEX, PromptTokenizer, load_tokenizer, prompt_segments
@@ -165,11 +165,16 @@ class CleanMapModel(nn.Module):
                 raise ValueError(f"init_from {cfg.init_from} gives pretrained weights; use init='pretrained'")
             return cls.from_pretrained(cfg.init_from, trainable=True, architecture=cfg)
         tower = create_tower(cfg.vision, pretrained=init != "random")
-        llm = build_llm(cfg, "random" if init == "pretrained_tower" else init)
-        tokenizer = load_tokenizer(cfg.template, llm_source(cfg) if cfg.template.tokenizer == "llm" else None)
+        pretrained_llm = init == "pretrained"
+        # a packaged LLM is found, hashed and checked once, for its weights and its tokenizer
+        converted = (converted_llm(cfg.llm.pretrained_package, cfg.llm.config) if cfg.llm.pretrained_package
+                     and (pretrained_llm or cfg.template.tokenizer == "llm") else None)
+        source = converted.directory if converted is not None else cfg.llm.name_or_path
+        llm = build_llm(cfg, init if pretrained_llm else "random", source=source if pretrained_llm else None)
+        tokenizer = load_tokenizer(cfg.template, source if cfg.template.tokenizer == "llm" else None)
         model = cls(cfg, init, tower, llm, tokenizer)
-        if init == "pretrained" and cfg.llm.pretrained_package:
-            model.llm_source = converted_llm(cfg.llm.pretrained_package, cfg.llm.config).source
+        if pretrained_llm and converted is not None:
+            model.llm_source = converted.source
         return model
 
     def save_pretrained(self, directory: str | Path, include_base: bool = False) -> Path:
