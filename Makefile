@@ -6,7 +6,7 @@ DEV    := $(VENV)/.cleanmap-dev-installed
 export WANDB_MODE ?= offline
 export HF_HUB_OFFLINE ?= 1
 
-.PHONY: demo test bench lint clean-venv
+.PHONY: demo test test-annotate bench lint clean-venv
 
 # the package and what it needs to run (the demo); the test and benchmark tools on top
 $(STAMP): pyproject.toml constraints.txt
@@ -29,6 +29,20 @@ demo: $(STAMP)
 ## the full test suite (a few minutes on 2 cores)
 test: $(DEV)
 	$(PY) -m pytest -q tests
+
+# Label Studio in its own virtualenv (about 1 GB; never in $(VENV)): sentry-sdk 3 stops it at start-up
+LS_VENV  ?= .venv-label-studio
+LS_PINS  := label-studio==1.23.2 'sentry-sdk==2.78.0'
+LS_STAMP := $(LS_VENV)/.label-studio-installed
+
+$(LS_STAMP):
+	test -x $(LS_VENV)/bin/python || python3 -m venv $(LS_VENV)
+	$(LS_VENV)/bin/pip install -q $(LS_PINS)
+	touch $(LS_STAMP)
+
+## the round trip with a real Label Studio: project, tasks with predictions, two raters, export, import
+test-annotate: $(DEV) $(LS_STAMP)
+	CLEANMAP_LABEL_STUDIO=$(abspath $(LS_VENV))/bin/label-studio $(PY) -m pytest -q -s tests/annotate
 
 ## benchmark scripts under eval/ (print tables, write JSON to eval/results/)
 bench: $(DEV)

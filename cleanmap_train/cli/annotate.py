@@ -1,0 +1,126 @@
+"""``cleanmap annotate``: human ratings with Label Studio (docs/annotation.md).
+
+``config`` prints the labeling config of a factor set, ``tasks`` writes Label Studio tasks with
+the scorer's answers as predictions, ``import`` reads a Label Studio export back into
+fleet-annotation rows with their raters and prints the raters' agreement. Thin: the work is in
+:mod:`cleanmap_train.annotate`. Bad input is one line naming the file and the task (exit 2).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from .. import atomic
+
+
+def register(sub) -> None:
+    p = sub.add_parser("annotate", help="human ratings with Label Studio: config, tasks, import",
+                       description="Rate images in Label Studio with the scorer's answers filled in, and "
+                                   "bring the ratings back (docs/annotation.md).")
+    asub = p.add_subparsers(dest="annotate_command", required=True, metavar="SUBCOMMAND")
+
+    c = asub.add_parser("config", help="the labeling config (XML) of a factor set",
+                        description="One 0..10 control per factor (the paper's prompt as its header), the lane "
+                                    "clarity and the scene description.")
+    c.add_argument("--factors", default="clear_day",
+                   help="factor set (all, clear_day, night, bad_weather) or comma-separated keys (default clear_day)")
+    c.add_argument("--out", type=Path, help="write the config here (default: print it)")
+    c.set_defaults(func=run_config)
+
+    t = asub.add_parser("tasks", help="Label Studio tasks with the scorer's answers as predictions",
+                        description="One task per scored image of a `cleanmap score --images DIR` output, its "
+                                    "factor scores and lane clarity as a prediction.")
+    t.add_argument("--scores", type=Path, required=True, help="a `cleanmap score` output (JSONL or Parquet)")
+    t.add_argument("--images", type=Path, required=True,
+                   help="the folder that was scored (the score ids are paths inside it)")
+    t.add_argument("--out", type=Path, required=True, help="the tasks file to write (JSON, Label Studio's import)")
+    t.add_argument("--factors", default="clear_day", help="the factor set of the labeling config (default clear_day)")
+    t.add_argument("--order", choices=("uncertainty", "scores"), default="uncertainty",
+                   help="uncertainty: the least sure images first (default); scores: the scores file's order")
+    where = t.add_mutually_exclusive_group()
+    where.add_argument("--document-root", type=Path,
+                       help="Label Studio's LABEL_STUDIO_LOCAL_FILES_DOCUMENT_ROOT (default: --images); the "
+                            "image URLs are local-files URLs relative to it")
+    where.add_argument("--url-prefix", help="serve the images from URL-PREFIX/PATH instead of local files")
+    version = t.add_mutually_exclusive_group()
+    version.add_argument("--model", type=Path,
+                         help="the model directory that scored: the predictions' model version is its fingerprint")
+    version.add_argument("--model-version", help="the predictions' model version (default: the scores file's hash)")
+    t.set_defaults(func=run_tasks, kept_on_write_failure=lambda args: f"no tasks were written to {args.out}")
+
+    i = asub.add_parser("import", help="a Label Studio export (JSON or JSON-MIN) into fleet-annotation rows",
+                        description="Every submitted rating with its rater; several raters per image kept apart; "
+                                    "their agreement (Krippendorff's alpha) printed and written.")
+    i.add_argument("export", type=Path, help="Label Studio's JSON or JSON-MIN export")
+    i.add_argument("--images-root", type=Path, required=True,
+                   help="the folder the tasks' image paths are relative to (they must stay inside it)")
+    i.add_argument("--out", type=Path, required=True,
+                   help="the ratings folder (ratings.jsonl, raters/, provenance.jsonl, agreement.json); "
+                        "an earlier import there is merged with")
+    i.add_argument("--allow-absolute-paths", action="store_true", help="accept absolute image paths as they are")
+    i.add_argument("--max-export-mb", type=float, default=512, help="refuse a larger export (default 512)")
+    i.set_defaults(func=run_import, kept_on_write_failure=lambda args: f"the ratings in {args.out} are as they were "
+                   "before, or this import's complete files")
+
+
+def run_config(args) -> int:
+    from ..annotate.config import labeling_config
+    from . import UsageError
+
+    try:
+        xml = labeling_config(_factors(args.factors))
+    except ValueError as e:
+        raise UsageError(f"--factors: {e}") from None
+    if args.out is None:
+        print(xml, end="")
+    else:
+        atomic.write_text(args.out, xml)
+        print(f"wrote the labeling config of {args.factors} to {args.out}")
+    return 0
+
+
+def _factors(value: str) -> str | list[str]:
+    """A factor set's name as it is, else the comma-separated factor keys."""
+    from ..factors import FACTOR_SETS
+
+    return value if value in FACTOR_SETS else [k.strip() for k in value.split(",") if k.strip()]
+
+
+def run_tasks(args) -> int:
+    from ..annotate.tasks import TaskError, make_tasks, model_fingerprint
+    from . import UsageError
+
+    try:
+        version = model_fingerprint(args.model) if args.model else args.model_version
+        made = make_tasks(args.scores, args.images, factors=_factors(args.factors), order=args.order,
+                          document_root=args.document_root, url_prefix=args.url_prefix, model_version=version)
+    except (TaskError, ValueError) as e:
+        raise UsageError(str(e)) from None
+    atomic.write_text(args.out, json.dumps(made.tasks, indent=1) + "\n")
+    left = f"; {made.error_rows} error row(s) (unreadable images) left out" if made.error_rows else ""
+    print(f"wrote {len(made.tasks)} task(s) to {args.out} (model version {made.model_version}, "
+          f"order: {args.order}){left}")
+    return 0
+
+
+def run_import(args) -> int:
+    from ..annotate.agreement import agreement_table
+    from ..annotate.export import ExportError, read_export
+    from ..annotate.ratings import merge_export
+    from . import UsageError
+
+    if not args.max_export_mb > 0:
+        raise UsageError(f"--max-export-mb must be > 0, got {args.max_export_mb}")
+    try:
+        export = read_export(args.export, max_bytes=int(args.max_export_mb * 2**20))
+        counts = merge_export(export, args.images_root, args.out, allow_absolute=args.allow_absolute_paths)
+    except ExportError as e:
+        raise UsageError(str(e)) from None
+    print(f"{args.export} ({export.form}): {export.tasks} task(s), {len(export.annotations)} submitted "
+          f"rating(s); left out: {export.cancelled} cancelled (skipped), {export.unrated_tasks} task(s) unrated")
+    print(f"{args.out}: {counts.added} added, {counts.updated} updated, {counts.unchanged} unchanged, "
+          f"{counts.superseded} superseded (one rater twice on an image), {counts.kept} kept from earlier imports; "
+          f"{len(counts.rows)} rating(s) in all")
+    print(agreement_table(counts.agreement))
+    return 0
