@@ -12,6 +12,10 @@ or, on a CPU machine, started by the command itself: ``--processes auto`` (one p
 (:func:`cleanmap_train.scoring.runner_processes.score_in_processes`). ``--cpu-threads`` sets each
 process's torch threads (default 1: on shared cores, spinning OpenMP threads slow every process).
 
+On a local Ray or a Ray cluster, ``--engine ray`` scores on a pool of Ray actors
+(:func:`cleanmap_train.scoring.ray_engine.score_on_ray`; ``--address`` joins a running cluster, the
+``--actor-*`` flags size the pool); Ray is imported only then.
+
 One run writes ``--out`` at a time: a second one stops at once, naming the holder of
 ``FILE.lock`` (see :mod:`cleanmap_train.locks`). ``--repair-output`` rewrites a file that holds
 an id more than once with one row per id, the first kept.
@@ -54,6 +58,20 @@ def register(sub) -> None:
                         "command may use); every id once, the rows of one process (default 1)")
     p.add_argument("--cpu-threads", type=int, default=1, metavar="N",
                    help="torch intra-op threads of each scoring process on a CPU (default 1)")
+    ray = p.add_argument_group("Ray engine (--engine ray; needs the cleanmap_train[ray] extra)")
+    ray.add_argument("--engine", choices=("local", "ray"), default="local",
+                     help="local: this machine's processes (the default); ray: a pool of Ray actors, each "
+                          "opening the model once, on a local Ray or the cluster at --address; --images may "
+                          "also be a Parquet or JSONL manifest with a 'path' (and 'id') column")
+    ray.add_argument("--address", "--ray-address", dest="address", metavar="ADDR",
+                     help="Ray cluster to join: auto (the cluster this node joined with ray start), HOST:6379 "
+                          "or ray://HOST:10001 (default: a new local Ray)")
+    ray.add_argument("--actors", type=_processes, default="auto", metavar="N|auto",
+                     help="scoring actors, each with one copy of the model (auto: as many as the cluster's "
+                          "CPUs, or GPUs with --actor-gpus, hold)")
+    ray.add_argument("--actor-cpus", type=float, default=1.0, metavar="N", help="CPUs of each actor (default 1)")
+    ray.add_argument("--actor-gpus", type=float, default=0.0, metavar="N",
+                     help="GPUs of each actor (default 0; > 0 scores on cuda, fractions share a GPU)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--repair-output", action="store_true",
                    help="only rewrite --out with one row per id (the first kept) and merge its shard "
@@ -93,6 +111,13 @@ def run(args) -> int:
 
     if args.repair_output:
         return run_repair(args)
+    ray_flags = [f for f, v, default in (("--address", args.address, None), ("--actors", args.actors, "auto"),
+                                         ("--actor-cpus", args.actor_cpus, 1.0), ("--actor-gpus", args.actor_gpus, 0.0))
+                 if v != default]
+    if args.engine == "local" and ray_flags:
+        raise UsageError(f"{', '.join(ray_flags)} need --engine ray")
+    if args.engine == "ray" and args.processes != 1:
+        raise UsageError("--processes sets this machine's processes; with --engine ray size the pool with --actors")
     missing = [flag for flag, value in (("--model", args.model), ("--images", args.images)) if value is None]
     if missing:
         raise UsageError(f"{' and '.join(missing)} {'is' if len(missing) == 1 else 'are'} required "
@@ -109,6 +134,8 @@ def run(args) -> int:
         config = ScoringConfig.for_directory(args.model, **config_flag_values(args, SCORING_FLAGS))
     except ConfigError as e:
         raise UsageError(str(e)) from None
+    if args.engine == "ray":
+        return run_ray(args, config)
     try:
         inputs = open_inputs(args.images, allow_absolute_paths=args.allow_absolute_paths)  # a bad PATH fails fast
     except InputError as e:
@@ -176,6 +203,29 @@ def run_processes(args, config, processes: int) -> int:
     print(f"{processes} processes scored {summary.scored} images ({summary.errors} unreadable, {summary.skipped} "
           f"already written{retried_note(summary)}) of {summary.total} in {args.images} -> {summary.out} "
           f"({summary.rows_in_file} rows)")
+    if summary.duplicate_ids:
+        print(duplicates_warning(args.out, summary.duplicate_ids, summary.duplicate_examples), file=sys.stderr)
+    return 0
+
+
+def run_ray(args, config) -> int:
+    """``--engine ray``: the actors of a Ray pool score the images; the output is written here."""
+    from ..fusion.engine import EngineError
+    from ..locks import OutputRefused
+    from ..scoring.inputs import InputError
+    from ..scoring.ray_engine import score_on_ray
+    from ..scoring.writer import OutputError
+    from . import UsageError
+
+    try:
+        summary = score_on_ray(args.model, args.images, args.out, config=config, actors=args.actors,
+                               actor_cpus=args.actor_cpus, actor_gpus=args.actor_gpus, address=args.address,
+                               threads=args.cpu_threads, allow_absolute_paths=args.allow_absolute_paths,
+                               progress=not args.no_progress)
+    except (InputError, OutputError, OutputRefused, EngineError) as e:
+        raise UsageError(str(e)) from None
+    print(f"Ray actors scored {summary.scored} images ({summary.errors} unreadable, {summary.skipped} already written"
+          f"{retried_note(summary)}) of {summary.total} in {args.images} -> {summary.out} ({summary.rows_in_file} rows)")
     if summary.duplicate_ids:
         print(duplicates_warning(args.out, summary.duplicate_ids, summary.duplicate_examples), file=sys.stderr)
     return 0

@@ -1,0 +1,161 @@
+"""``cleanmap score --engine ray`` on a local Ray of 2 CPUs (one Ray session for the module).
+
+* the rows equal the one-process scorer's (to 1e-6), error rows included (Parquet output);
+* an actor killed (SIGKILL of its process) mid-run: the run completes with every id once;
+* a driver killed mid-run (``cleanmap score --engine ray --address`` joined to this module's Ray):
+  the rerun scores only the ids it had not written.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import psutil
+import pytest
+from PIL import Image
+
+from cleanmap_train.scoring import ScoringConfig, load_scorer, score_dataset
+from cleanmap_train.scoring.ray_engine import score_on_ray
+from cleanmap_train.scoring.writer import read_rows, shard_paths
+
+ray = pytest.importorskip("ray")
+pytestmark = pytest.mark.slow
+
+ROOT = Path(__file__).resolve().parents[2]
+N_IMAGES = 120
+CONFIG = ScoringConfig(factors_set="clear_day", batch_size=2, device="cpu")
+
+
+def _by_id(rows: list[dict]) -> dict[str, dict]:
+    out = {r["id"]: r for r in rows}
+    assert len(out) == len(rows), "an id is written twice"
+    return out
+
+
+def _assert_same_values(a: dict[str, dict], b: dict[str, dict]) -> None:
+    assert a.keys() == b.keys()
+    for k in a:
+        if "error" in a[k]:
+            assert a[k] == b[k]
+            continue
+        assert b[k]["factors"] == a[k]["factors"], k
+        assert b[k]["c_l"] == pytest.approx(a[k]["c_l"], abs=1e-6)
+        assert b[k]["dpcs"] == pytest.approx(a[k]["dpcs"], abs=1e-6)
+        for f, d in a[k]["distributions"].items():
+            assert b[k]["distributions"][f] == pytest.approx(d, abs=1e-6), (k, f)
+
+
+@pytest.fixture(scope="module")
+def local_ray():
+    """One local Ray of 2 CPUs for the module (its start takes seconds)."""
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    yield ray
+    ray.shutdown()
+
+
+@pytest.fixture(scope="module")
+def job(tmp_path_factory, model):
+    """The tiny model's directory, a folder of images (and one unreadable), one process's rows."""
+    d = tmp_path_factory.mktemp("ray_job")
+    model.save_pretrained(d / "model")
+    images = d / "imgs"
+    images.mkdir()
+    rng = np.random.default_rng(0)
+    for i in range(N_IMAGES):  # 640 x 360 JPEGs: decoding takes a few ms, so a kill lands mid-run
+        Image.fromarray(rng.integers(0, 255, size=(360, 640, 3), dtype=np.uint8)).save(images / f"im{i:04d}.jpg")
+    (images / "bad.jpg").write_bytes(b"\xff\xd8 this is not a jpeg")
+    reference = d / "one.jsonl"
+    summary = score_dataset(load_scorer(d / "model", CONFIG, device="cpu"), images, reference, progress=False)
+    assert (summary.scored, summary.errors) == (N_IMAGES, 1)
+    return d / "model", images, _by_id(read_rows(reference))
+
+
+def _rows_written(out: Path) -> int:
+    return out.read_bytes().count(b"\n") if out.is_file() else 0
+
+
+def test_rows_equal_one_process_error_rows_included(local_ray, job, tmp_path):
+    model_dir, images, reference = job
+    out = tmp_path / "ray.parquet"
+    summary = score_on_ray(model_dir, images, out, config=CONFIG, actors=2, progress=False)
+    assert (summary.total, summary.scored, summary.errors, summary.skipped) == (N_IMAGES + 1, N_IMAGES, 1, 0)
+    assert summary.rows_in_file == N_IMAGES + 1 and shard_paths(out) == []
+    _assert_same_values(reference, _by_id(read_rows(out)))
+    assert reference["bad.jpg"]["error"].startswith(f"{images / 'bad.jpg'}: cannot read image: ")
+
+
+def _actor_pids() -> list[int]:
+    """The processes of this test's Ray that run a scoring actor (Ray names them ray::ScoringActor...)."""
+    found = []
+    for child in psutil.Process().children(recursive=True):
+        with contextlib.suppress(psutil.Error):
+            if "ScoringActor" in " ".join(child.cmdline()):
+                found.append(child.pid)
+    return found
+
+
+def test_an_actor_killed_mid_run_leaves_every_id_once(local_ray, job, tmp_path):
+    model_dir, images, reference = job
+    out = tmp_path / "ray.jsonl"
+    killed: dict = {}
+
+    def kill_one_actor():
+        deadline = time.monotonic() + 120
+        while _rows_written(out) < 10 and time.monotonic() < deadline:
+            time.sleep(0.005)
+        pids = _actor_pids()
+        if pids:
+            killed["rows"] = _rows_written(out)
+            os.kill(pids[0], signal.SIGKILL)
+            killed["pid"] = pids[0]
+
+    watcher = threading.Thread(target=kill_one_actor)
+    watcher.start()
+    summary = score_on_ray(model_dir, images, out, config=CONFIG, actors=2, progress=False)
+    watcher.join()
+    assert "pid" in killed, "no actor process was found to kill"
+    assert 10 <= killed["rows"] < N_IMAGES, killed  # killed mid-run
+    assert not psutil.pid_exists(killed["pid"]) or psutil.Process(killed["pid"]).status() == psutil.STATUS_ZOMBIE
+    assert (summary.scored, summary.errors, summary.rows_in_file) == (N_IMAGES, 1, N_IMAGES + 1)
+    _assert_same_values(reference, _by_id(read_rows(out)))
+
+
+def test_a_rerun_after_a_killed_driver_scores_only_what_is_missing(local_ray, job, tmp_path):
+    model_dir, images, reference = job
+    out = tmp_path / "ray.jsonl"
+    address = ray.get_runtime_context().gcs_address
+    cmd = [sys.executable, "-m", "cleanmap_train", "score", "--engine", "ray", "--address", address,
+           "--model", str(model_dir), "--images", str(images), "--out", str(out), "--batch-size", "1",
+           "--factors-set", "clear_day", "--device", "cpu", "--actors", "2", "--no-progress"]
+    driver = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                              env=dict(os.environ, RAY_ADDRESS=""))
+    try:
+        deadline = time.monotonic() + 120
+        while _rows_written(out) < 5:
+            assert driver.poll() is None, driver.stderr.read()[-3000:]
+            assert time.monotonic() < deadline, "the driver wrote no rows"
+            time.sleep(0.005)
+        driver.send_signal(signal.SIGKILL)
+        assert driver.wait(timeout=30) == -signal.SIGKILL
+    finally:
+        if driver.poll() is None:
+            driver.kill()
+            driver.wait(timeout=30)
+        driver.stderr.close()
+    kept = read_rows(out)  # whole rows only: a cut-short last line is dropped
+    done = [r for r in kept if "error" not in r]  # an error row is tried again
+    assert 5 <= len(kept) < N_IMAGES + 1
+    summary = score_on_ray(model_dir, images, out, config=CONFIG, actors=1, progress=False)
+    assert (summary.skipped, summary.retried) == (len(done), len(kept) - len(done))
+    assert summary.scored + summary.errors == N_IMAGES + 1 - len(done)
+    rows = read_rows(out)
+    assert len(rows) == N_IMAGES + 1
+    _assert_same_values(reference, _by_id(rows))
