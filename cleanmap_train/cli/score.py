@@ -210,6 +210,7 @@ def run_processes(args, config, processes: int) -> int:
 
 def run_ray(args, config) -> int:
     """``--engine ray``: the actors of a Ray pool score the images; the output is written here."""
+    from ..config import ConfigError
     from ..fusion.engine import EngineError
     from ..locks import OutputRefused
     from ..scoring.inputs import InputError
@@ -222,6 +223,8 @@ def run_ray(args, config) -> int:
                                actor_cpus=args.actor_cpus, actor_gpus=args.actor_gpus, address=args.address,
                                threads=args.cpu_threads, allow_absolute_paths=args.allow_absolute_paths,
                                progress=not args.no_progress)
+    except ConfigError as e:
+        raise UsageError(f"--model {args.model}: {e}") from None
     except (InputError, OutputError, OutputRefused, EngineError) as e:
         raise UsageError(str(e)) from None
     print(f"Ray actors scored {summary.scored} images ({summary.errors} unreadable, {summary.skipped} already written"

@@ -53,8 +53,8 @@ class ScoringActor:
     """One actor of the pool: opens the model directory once, then scores the batches the driver
     sends it (:meth:`score`)."""
 
-    def __init__(self, model_dir: str, config: ScoringConfig, images: ImageInputs, threads: int = 1):
-        from ..distributed import uses_cpu
+    def __init__(self, model_dir: str, config: ScoringConfig, images: ImageInputs, threads: int = 1,
+                 gpus: float = 0):
         from .loaders import load_scorer
 
         try:
@@ -63,7 +63,7 @@ class ScoringActor:
             pass
         else:
             torch.set_num_threads(threads)
-        device = config.device if config.device != "auto" else ("cpu" if uses_cpu("auto") else "cuda")
+        device = config.device if config.device != "auto" else ("cuda" if gpus > 0 else "cpu")
         self.scorer = load_scorer(model_dir, config=config, device=device)
         self.transform = getattr(self.scorer, "image_transform", None)
         self.images = images
@@ -135,7 +135,8 @@ def score_on_ray(model_dir: str | Path, source, out_file: str | Path, *, config:
         config: the :class:`ScoringConfig` (default: the directory's ``scoring_config.json``).
         actors: the pool's size, or ``auto`` (the cluster's CPUs / ``actor_cpus``, or its GPUs /
             ``actor_gpus``); each actor holds one copy of the model.
-        actor_cpus, actor_gpus: the Ray resources of each actor (a GPU actor scores on ``cuda``).
+        actor_cpus, actor_gpus: the Ray resources of each actor (with ``device: auto``, an actor with
+            a GPU scores on ``cuda``, one without on the CPU).
         address: the Ray cluster to join (``auto``, ``HOST:6379``, ``ray://HOST:10001``); None: the
             Ray session already open in this process, else a new local Ray of ``num_cpus`` CPUs.
         threads: each actor's torch intra-op threads.
@@ -143,16 +144,21 @@ def score_on_ray(model_dir: str | Path, source, out_file: str | Path, *, config:
         a :class:`~.runner.ScoreSummary`; ``seconds`` runs from the pool's start (the actors'
         start and model loading included) to the merged output.
     Raises:
+        ConfigError: the directory's ``model_type`` has no registered scorer (before Ray starts);
         cleanmap_train.fusion.engine.EngineError: Ray is not installed or cannot start, bad
             resources, or the pool failed (the rows of the finished batches are kept: rerun);
         InputError, OutputError, OutputLocked: as :func:`.runner.score_dataset`.
     """
     from ..fusion.engine import check_engine
     from ..locks import locked_output
+    from .loaders import read_model_config, registered_model_types, scorer_loader
     from .manifest import open_score_inputs
 
     check_engine("ray", address, num_cpus)
     check_resources(actors, actor_cpus, actor_gpus)
+    model_type = read_model_config(model_dir)["model_type"]
+    if model_type not in registered_model_types():  # refused here, not by every actor
+        scorer_loader(model_type, str(Path(model_dir) / "config.json"))
     config = config or ScoringConfig.for_directory(model_dir)
     inputs = open_score_inputs(source, allow_absolute_paths=allow_absolute_paths)
     out = Path(out_file)
@@ -196,7 +202,7 @@ def _run_pool(model_dir: Path, config: ScoringConfig, inputs: ImageInputs, todo:
         remote = ray.remote(num_cpus=actor_cpus, num_gpus=actor_gpus, max_restarts=-1,
                             max_task_retries=-1)(ScoringActor)
         images = ray.put(_loader(inputs))  # held here while the actors may restart from it
-        pool = [remote.remote(str(model_dir), config, images, threads) for _ in range(size)]
+        pool = [remote.remote(str(model_dir), config, images, threads, actor_gpus) for _ in range(size)]
         pending: dict = {}
         following = iter(range(len(batches)))
 

@@ -82,6 +82,9 @@ def test_ray_flags_need_the_ray_engine(folder, tmp_path, capsys):
     with pytest.raises(SystemExit):
         main([*args, "--engine", "ray", "--actors", "0"])
     assert "--actors: expected auto or an integer >= 1, got '0'" in capsys.readouterr().err
+    (tmp_path / "config.json").write_text('{"model_type": "no_such_scorer"}')  # refused before Ray starts
+    assert main([*args, "--engine", "ray"]) == 2
+    assert "no scorer registered for model_type 'no_such_scorer'" in capsys.readouterr().err
 
 
 def test_the_local_engine_imports_no_ray(checkpoint, folder, tmp_path):
