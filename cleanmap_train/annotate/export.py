@@ -49,12 +49,31 @@ MAX_LISTED = 5
 
 
 class ExportError(ValueError):
-    """A Label Studio export that cannot be read; ``problems`` lists each ``task N: problem``."""
+    """A Label Studio export that cannot be read; ``problems`` lists the first
+    :data:`MAX_LISTED` ``task N: problem`` of ``total``."""
 
-    def __init__(self, path, problems: list[str]):
-        self.problems = list(problems)
-        more = f" (and {len(problems) - 1} more)" if len(problems) > 1 else ""
+    def __init__(self, path, problems: list[str], total: int | None = None):
+        self.problems = list(problems[:MAX_LISTED])
+        self.total = max(total or 0, len(problems))
+        more = f" (and {self.total - 1} more)" if self.total > 1 else ""
         super().__init__(f"{path}: {problems[0]}{more}")
+
+
+class Problems:
+    """The problems of a file: the first :data:`MAX_LISTED` kept, all counted."""
+
+    def __init__(self):
+        self.listed: list[str] = []
+        self.total = 0
+
+    def add(self, problem: str) -> None:
+        self.total += 1
+        if len(self.listed) < MAX_LISTED:
+            self.listed.append(problem)
+
+    def raise_if_any(self, path) -> None:
+        if self.total:
+            raise ExportError(path, self.listed, self.total)
 
 
 @dataclass(frozen=True)
@@ -242,11 +261,11 @@ def read_export(path: str | Path, *, max_bytes: int = EXPORT_MAX_BYTES) -> Expor
         if size > max_bytes:
             raise ExportError(path, [f"an export of {size:,} bytes is larger than the {max_bytes:,} bytes read "
                                      "(raise --max-export-mb, or export fewer tasks)"])
-        out, problems = None, []
+        out, problems = None, Problems()
         for n, item in _items(fh, path):
             tid = _ident(item.get("id")) if isinstance(item, dict) else None
             if tid is None:
-                problems.append(f"element {n} of the array has no task 'id'")
+                problems.add(f"element {n} of the array has no task 'id'")
                 continue
             if out is None:
                 out = Export("json" if "annotations" in item else "json-min", path)
@@ -261,9 +280,8 @@ def read_export(path: str | Path, *, max_bytes: int = EXPORT_MAX_BYTES) -> Expor
                     else:
                         out.annotations.append(ann)
             except ValueError as e:
-                problems.append(f"task {tid}{' ' if str(e).startswith('(') else ': '}{e}")
-    if problems:
-        raise ExportError(path, problems)
+                problems.add(f"task {tid}{' ' if str(e).startswith('(') else ': '}{e}")
+    problems.raise_if_any(path)
     if out is None:
         raise ExportError(path, ["the export holds no tasks"])
     if out.form == "json-min":

@@ -37,7 +37,7 @@ from ..jsonl import JsonlError, read_jsonl, write_jsonl
 from ..paths import inside
 from .agreement import rater_agreement
 from .config import DESCRIPTION, LANE_CLARITY
-from .export import Annotation, Export, ExportError
+from .export import Annotation, Export, ExportError, Problems
 from .tasks import LOCAL_FILES_URL
 
 RATINGS, PROVENANCE, AGREEMENT, RATERS = "ratings.jsonl", "provenance.jsonl", "agreement.json", "raters"
@@ -119,20 +119,19 @@ def merge_export(export: Export, images_root: str | Path, out: str | Path, *,
     if not images_root.is_dir():
         raise ExportError(images_root, ["images root is not a directory"])
     latest: dict[str, tuple[dict, dict]] = {}
-    counts, problems = ImportCounts(), []
+    counts, problems = ImportCounts(), Problems()
     for ann in export.annotations:
         try:
             _, row, prov = fleet_row(ann, images_root, allow_absolute=allow_absolute)
         except ValueError as e:
-            problems.append(f"{ann.where}: {e}")
+            problems.add(f"{ann.where}: {e}")
             continue
         if row["id"] in latest:
             counts.superseded += 1
             if (latest[row["id"]][1]["updated_at"] or "") > (prov["updated_at"] or ""):
                 continue
         latest[row["id"]] = (row, prov)
-    if problems:
-        raise ExportError(export.source, problems)
+    problems.raise_if_any(export.source)
     old_rows, old_prov = _read_existing(out)
     merged = {r["id"]: (r, old_prov[r["id"]]) for r in old_rows}
     for rid, (row, prov) in latest.items():

@@ -60,8 +60,8 @@ def register(sub) -> None:
                         "an earlier import there is merged with")
     i.add_argument("--allow-absolute-paths", action="store_true", help="accept absolute image paths as they are")
     i.add_argument("--max-export-mb", type=float, default=512, help="refuse a larger export (default 512)")
-    i.set_defaults(func=run_import, kept_on_write_failure=lambda args: f"the ratings in {args.out} are as they were "
-                   "before, or this import's complete files")
+    i.set_defaults(func=run_import, kept_on_write_failure=lambda args: f"every file in {args.out} is whole (each is "
+                   "written atomically); rerun the import to bring them all up to date")
 
 
 def run_config(args) -> int:

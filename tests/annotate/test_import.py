@@ -168,3 +168,46 @@ def test_cli_import_prints_the_counts_and_the_agreement(project, tmp_path, capsy
     assert "4 added, 0 updated, 0 unchanged" in out and "| visibility |" in out
     assert main(args) == 0
     assert "0 added, 0 updated, 4 unchanged" in capsys.readouterr().out
+
+
+def test_a_large_export_is_read_task_by_task(project, tmp_path):
+    """Memory follows the largest task, not the file: 3 MB of tasks whose drafts and predictions
+    (which the import does not keep) make up most of the file."""
+    import tracemalloc
+
+    images, export = project
+    filler = {"id": 1, "result": [{"from_name": "x", "value": {"text": ["y" * 200]}}] * 40}
+    tasks = []
+    for i in range(300):
+        task = json.loads(json.dumps(export[i % 3]))
+        task["id"] = 1000 + i
+        task["drafts"] = [filler]
+        for a in task["annotations"]:
+            a["id"] = 10 * task["id"] + a["id"]
+            a["prediction"] = filler
+        tasks.append(task)
+    path = dump(tmp_path / "big.json", tasks)
+    size = path.stat().st_size
+    assert size > 3 * 2**20
+    tracemalloc.start()
+    try:
+        ex = read_export(path)
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert len(ex.annotations) == 100 * 4 and ex.cancelled == 100
+    assert peak < size / 8, (peak, size)
+
+
+def test_every_bad_task_is_counted_the_first_five_listed(project, tmp_path):
+    _, export = project
+    bad = []
+    for i in range(8):
+        task = json.loads(json.dumps(export[0]))
+        task["id"] = 100 + i
+        task["annotations"][0]["result"][0]["value"]["number"] = 12
+        bad.append(task)
+    with pytest.raises(ExportError) as e:
+        read_export(dump(tmp_path / "bad.json", bad))
+    assert str(e.value).endswith("task 100 (annotation 11): blur_day=12 is outside 0..10 (and 7 more)")
+    assert e.value.total == 8 and [p.split(" ")[1] for p in e.value.problems] == ["100", "101", "102", "103", "104"]

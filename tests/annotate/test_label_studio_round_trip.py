@@ -15,8 +15,8 @@ from .helpers import clear_day, make_images, result, score_row, write_jsonl
 from .label_studio import Client, Server, executable
 
 pytestmark = pytest.mark.skipif(
-    executable() is None, reason="Label Studio is not installed: `make test-annotate` installs it into "
-                                 ".venv-label-studio/ and runs this test (CLEANMAP_LABEL_STUDIO=.../label-studio)")
+    executable() is None, reason="Label Studio is not installed here, or CLEANMAP_LABEL_STUDIO does not name its "
+                                 "label-studio: `make test-annotate` installs it into .venv-label-studio/ and runs this")
 
 IMAGES = ["road/a.png", "road/b.png", "road/c.png", "d.png"]
 #: What each rater submits per image (on the prompts' scales), None: the rater skips the task.
