@@ -31,7 +31,7 @@ import numpy as np
 
 from ..factors import FACTORS, NUM_ANSWERS
 from ..paths import inside
-from ..scoring.writer import OutputError, _numbered_rows, not_a_score_row
+from ..scoring.writer import OutputError, not_a_score_row, numbered_rows
 from .config import IMAGE, LANE_CLARITY, LANE_CLARITY_NEGATIVE, LANE_CLARITY_POSITIVE, config_factors
 
 LOCAL_FILES_URL = "/data/local-files/?d="
@@ -153,7 +153,7 @@ def make_tasks(scores: str | Path, images: str | Path, *, factors="clear_day", o
     if not scores.is_file():
         raise TaskError(f"{scores}: no such scores file")
     try:
-        numbered = _numbered_rows(scores)
+        numbered = numbered_rows(scores)
     except OutputError as e:
         raise TaskError(str(e)) from None
     version = model_version or scores_fingerprint(scores)

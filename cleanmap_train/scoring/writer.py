@@ -89,10 +89,10 @@ def _numbered_jsonl(path: str | Path) -> list[tuple[str, dict]]:
 
 def read_rows(path: str | Path) -> list[dict]:
     """Rows of a finished output file (JSONL or Parquet); error rows have ``error`` set."""
-    return [row for _, row in _numbered_rows(path)]
+    return [row for _, row in numbered_rows(path)]
 
 
-def _numbered_rows(path: str | Path) -> list[tuple[str, dict]]:
+def numbered_rows(path: str | Path) -> list[tuple[str, dict]]:
     """``(where, row)`` for each row of an output file: ``"FILE line N"`` (JSONL) or ``"FILE row N"``
     (Parquet, 1-based)."""
     p = Path(path)
@@ -128,7 +128,7 @@ def not_a_score_row(row: dict) -> str | None:
     return None
 
 
-def _score_rows(path: str | Path, reader=_numbered_rows) -> list[dict]:
+def _score_rows(path: str | Path, reader=numbered_rows) -> list[dict]:
     """The rows of ``path``, each checked to be a score row: an :class:`OutputError` naming the
     file and the first row that is not one, so that nothing is skipped as written or appended
     to a file of some other kind."""
