@@ -7,9 +7,9 @@ moves the work onto a pool of Ray actors:
   rules of :mod:`.inputs` for every path read from a file), holds the output's lock
   (:mod:`cleanmap_train.locks`) and reads the ids already written (:func:`.writer.scan_output_ids`);
   only the ids still to do (and those whose only row is an error row) go to Ray;
-* they become a Ray Dataset (``ray.data.from_items``: id, image path or dataset row) that
-  ``map_batches`` sends, ``batch_size`` images at a time, to a pool of :class:`ScoringActor`\\ s
-  (``ray.data.ActorPoolStrategy``); each actor opens the model directory once with
+* the driver sends them, ``batch_size`` images at a time (id, image path or dataset row), to a pool
+  of :class:`ScoringActor`\\ s, keeping :data:`IN_FLIGHT_PER_ACTOR` batches queued on each and the
+  next batch for the actor that finished one; each actor opens the model directory once with
   :func:`.loaders.load_scorer` (the MLLM, the PyTorch or the ONNX student: whatever its
   ``model_type`` registers), decodes its images itself (decoding runs in parallel, on the nodes)
   and returns one JSON row per image, an unreadable image as an error row naming it;
@@ -19,9 +19,9 @@ moves the work onto a pool of Ray actors:
 
 What keeps every id exactly once when something dies:
 
-* *at least once* within a run comes from Ray: Ray Data's actor pool restarts a killed actor
-  (``max_restarts=-1``) and reruns the batch it held (``max_task_retries=-1``), on the same or
-  another node; a batch whose result never reached the driver was never written;
+* *at least once* within a run comes from Ray: the actors are created with ``max_restarts=-1``
+  and ``max_task_retries=-1``, so a killed actor is started again (on the same or another node) and
+  reruns the batches it held; a batch whose result never reached the driver was never written;
 * *at most once* comes from the journal: the driver writes a row only for an id it has not written
   in this run, and a rerun skips every id already in the output or its journal, so a killed driver
   (or a run stopped by an error Ray gives up on) leaves the finished batches, and the same command
@@ -31,6 +31,10 @@ Images and the model directory are read by the actors, so on a cluster both must
 on every node (a shared file system); an image path is sent to the actors made absolute, so an
 error row names it by its absolute path. Ray is the optional extra ``cleanmap_train[ray]``,
 imported only by this engine (:func:`cleanmap_train.fusion.engine.ray_session` starts or joins it).
+
+The pool is driven here with Ray core (``ray.remote`` actors, ``ray.wait``) rather than Ray Data's
+``map_batches``: the driver needs each batch's rows to journal them, and in a trial on this 2-core
+machine Ray Data's executor, on top of the same actors, was the slower of the two.
 """
 
 from __future__ import annotations
@@ -65,6 +69,7 @@ class ScoringActor:
             torch.set_num_threads(threads)
         device = config.device if config.device != "auto" else ("cuda" if gpus > 0 else "cpu")
         self.scorer = load_scorer(model_dir, config=config, device=device)
+        self.scorer = _with_threads(self.scorer, model_dir, config, device, threads)
         self.transform = getattr(self.scorer, "image_transform", None)
         self.images = images
 
@@ -76,6 +81,18 @@ class ScoringActor:
         ids, pixels, failed = _collate([decoded[k] for k in range(len(decoded))])
         rows = batch_rows(self.scorer, ids, pixels, failed, self.transform is not None)
         return [json.dumps(r, separators=(",", ":")) for r in rows]
+
+
+def _with_threads(scorer, model_dir: str, config: ScoringConfig, device: str, threads: int):
+    """The ONNX student opened again with ``threads`` intra-op threads (its loader takes onnxruntime's
+    default, every core: each actor would then run as many threads as the node has cores, and
+    actors that share a node would spin against each other); any other scorer as it is (torch's
+    threads are set above)."""
+    from ..distill.onnx_scorer import OnnxStudentScorer
+
+    if not isinstance(scorer, OnnxStudentScorer):
+        return scorer
+    return OnnxStudentScorer(model_dir, config, threads=threads, device=device)
 
 
 def batch_rows(scorer, ids: list[str], pixels, failed: list[str | None], transformed: bool) -> list[dict]:
