@@ -9,8 +9,8 @@ real-photo operators (night, rain, fog, glare, snow at severities 3-6 and 9;
 (``cleanmap_train.scoring.load_scorer``) and compares the model's visibility measures (S_L, E[S]
 of the visibility prompt, DPCS) and the generic peers (RMS contrast, sharpness, negated
 brightness; ``cleanmap_train.evaluation.peers``) with the visibility label measured at each
-photo's lane mask (``cleanmap_train.data.visibility``): SRCC as they are and at severities 3-6,
-and the share of clear-above-degraded pairs at 3-6. Writes ``OUT/report.json``,
+photo's lane mask at the scorer's input size (``cleanmap_train.data.copy_labels``): SRCC as they
+are, with every copy and at severities 3-6, and the share of clear-above-degraded pairs at 3-6. Writes ``OUT/report.json``,
 ``OUT/report.md``, ``OUT/scores.jsonl`` and the images under ``OUT/images``. Public fixture
 photos (data_cards/real_fixtures.md); none of these numbers is the paper's.
 """
@@ -39,6 +39,7 @@ def main(argv=None) -> int:
     args = parse_args(argv)
     from cleanmap_train.data.real_split import heldout_photos
     from cleanmap_train.demo.config import RealPhotoSettings, resolve_path
+    from cleanmap_train.demo.real_checks import input_size
     from cleanmap_train.demo.real_peers import real_photo_peer_report
     from cleanmap_train.demo.real_photos import MODERATE, make_images, score_images, select_photos
     from cleanmap_train.evaluation.peers import real_photo_markdown
@@ -53,7 +54,7 @@ def main(argv=None) -> int:
     scorer = load_scorer(args.model, ScoringConfig.for_directory(args.model, batch_size=args.batch_size))
     rows = score_images(scorer, {**clear, **copy_paths}, args.out / "scores.jsonl")
     rep = real_photo_peer_report(photos, clear, copies, copy_paths, rows, max_side=settings.max_side,
-                                 moderate=MODERATE, n_resamples=args.bootstrap_resamples)
+                                 moderate=MODERATE, n_resamples=args.bootstrap_resamples, input_size=input_size(scorer))
     seconds = time.perf_counter() - t0
     rep.update(model=str(args.model), root=settings.root, n_scored=len(rows), seconds=round(seconds, 1),
                degradations=settings.degradations, severities=list(settings.severities))

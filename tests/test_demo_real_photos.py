@@ -182,7 +182,40 @@ def test_stage_scores_held_out_photos_only_and_reports_exact_orderings(real_run)
     md = (out / "real_photos" / "report.md").read_text()
     assert "| 9 | " in md and "Same-photo pairs" in md and "held-out side" in md
     assert f"Moderate severities (3-6) pooled: {mod['ordered']} of 49 pairs ordered" in md
+    # the measured checks: the 6 photos with a paint mask and their 12 copies, labelled at the input side
+    from cleanmap_train.model import load_architecture
+
+    m = rep["measured"]
+    assert m["input_size"] == load_architecture("tiny").vision.image_size == 112
+    assert m["n_labelled"] == 18 and len(m["labels"]) == 18
+    assert "udacity_highway/straight_lines1.jpg" not in m["labels"]  # no mask: no measured label
+    pairs = m["pairs"]["s_l"]["overall"]
+    assert pairs["n_pairs"] + pairs["n_below_margin"] == 12
+    cf = m["counterfactual"]
+    assert cf["s_l"]["contrast_kept"]["n"] == 7 and cf["s_l"]["paint_removed"]["n"] == 6
+    assert cf["measured"]["paint_removed"]["lower"] >= 5 / 6  # the measure itself loses the paint
+    assert set(m["srcc"]["peers"]) == {"rms_contrast", "sharpness", "brightness_negated"} and m["srcc"]["n"] == 18
+    cf_rows = (out / "scores" / "real_counterfactual.jsonl").read_text().splitlines()
+    assert len(cf_rows) == 13
+    assert result["measured"]["pairs"]["s_l"]["n_pairs"] == pairs["n_pairs"]
+    assert "## Pairs ordered as their measured visibility" in md and "## Counterfactual checks" in md
     for f in ("photos.png", "examples.png", "clear/udacity_highway__straight_lines1.png",
               "degraded/glare/s9/udacity_highway__straight_lines1.png",
               "degraded/fog/s3/udacity_highway__straight_lines1.png"):
         assert (out / "real_photos" / f).stat().st_size > 0, f
+
+
+def test_measured_pairs_follow_the_measured_labels():
+    from cleanmap_train.demo.real_checks import measured_pairs
+
+    copies = [Copy("fog/s3/a", "a", "fog", 3), Copy("fog/s9/a", "a", "fog", 9), Copy("glare/s3/b", "b", "glare", 3)]
+    labels = {"a": 9, "fog/s3/a": 8, "fog/s9/a": 2, "b": 9, "glare/s3/b": 5}
+    values = {"s_l": {"a": 6.0, "fog/s3/a": 7.0, "fog/s9/a": 6.0, "b": 5.0, "glare/s3/b": 6.0}}
+    rep = measured_pairs(labels, values, copies)["s_l"]
+    # a vs fog/s3/a differ by 1: left out; a vs fog/s9/a tied; b vs glare/s3/b reversed
+    o = rep["overall"]
+    assert (o["n_pairs"], o["ordered"], o["tied"], o["reversed"], o["n_below_margin"]) == (2, 0, 1, 1, 1)
+    assert rep["by_degradation"]["glare"]["reversed"] == 1 and rep["cells"]["fog"]["3"]["n_pairs"] == 0
+    # every two images of a photo: (a, s3) out, (a, s9) tied, (s3, s9) ordered, (b, glare) reversed
+    w = rep["within_photo"]
+    assert (w["n_pairs"], w["ordered"], w["tied"], w["reversed"]) == (3, 1, 1, 1)

@@ -8,8 +8,11 @@ between dashes, not the paint. :func:`paint_mask` keeps the pixels of the annota
 actually paint: bright and thin (a white top-hat of the CIELAB lightness plus yellowness along
 image rows, above ``PAINT_THRESHOLD``), in components of at least ``MIN_PAINT_PIXELS``.
 :func:`road_paint_mask` applies the same test within a road region widened by
-``ROAD_BAND_FRACTION`` of the width. Plain functions over arrays; :mod:`.photos` (degraded copies
-of photos) and :mod:`.lane_annotations` (lines of a lane annotation) both use them.
+``ROAD_BAND_FRACTION`` of the width. :func:`remove_paint` inpaints the paint a mask marks from the
+road around it: the photo's counterfactual without lane markings, whose visibility is measured
+near 0 (:mod:`cleanmap_train.evaluation.counterfactual`; training copies in :mod:`.photos`).
+Plain functions over arrays; :mod:`.photos` (degraded copies of photos) and
+:mod:`.lane_annotations` (lines of a lane annotation) both use them.
 """
 
 from __future__ import annotations
@@ -21,6 +24,9 @@ import numpy as np
 PAINT_THRESHOLD = 20.0
 #: Paint components smaller than this many pixels are dropped (texture speckle).
 MIN_PAINT_PIXELS = 20
+
+#: The paint mask is widened by this many pixels before inpainting (anti-aliased paint edges).
+INPAINT_GROW_PX = 2
 
 #: Lane bands are widened by this fraction of the width; the row top-hat is this wide (wider
 #: than paint, narrower than vehicles, at TuSimple / CULane resolutions); yellowness counts half.
@@ -79,3 +85,21 @@ def road_paint_mask(image: np.ndarray, road_mask: np.ndarray) -> np.ndarray:
     :func:`road_search_region`). ``image`` (H, W, 3) uint8 RGB, ``road_mask`` (H, W) bool."""
     w = road_mask.shape[1]
     return bright_thin_pixels(image, road_search_region(road_mask), ROAD_TOPHAT_FRACTION * w, ROAD_YELLOW_WEIGHT)
+
+
+def remove_paint(image: np.ndarray, paint: np.ndarray) -> np.ndarray:
+    """``image`` ((H, W, 3) uint8 RGB) with the pixels of ``paint`` ((H, W) bool, widened by
+    :data:`INPAINT_GROW_PX`) inpainted from the road around them (``cv2.inpaint``, Telea, radius 1% of
+    the longer side, at least 3 px); raises ``ValueError`` for an empty or mismatched mask."""
+    img = np.asarray(image)
+    if img.ndim != 3 or img.shape[2] != 3 or img.dtype != np.uint8:
+        raise ValueError(f"expected an (H, W, 3) uint8 RGB image, got {img.shape} {img.dtype}")
+    m = np.asarray(paint, bool)
+    if m.shape != img.shape[:2]:
+        raise ValueError(f"paint mask shape {m.shape} does not match the image {img.shape[:2]}")
+    if not m.any():
+        raise ValueError("paint mask is empty: there is no paint to remove")
+    k = 2 * INPAINT_GROW_PX + 1
+    grown = cv2.dilate(m.astype(np.uint8), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k)))
+    radius = max(3, int(round(0.01 * max(img.shape[:2]))))
+    return cv2.inpaint(np.ascontiguousarray(img), grown, radius, cv2.INPAINT_TELEA)

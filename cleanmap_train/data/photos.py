@@ -16,6 +16,11 @@ The photo itself is taken as free of degradation: only what the operators add is
 For dusk and night conditions the photo is first relit (:func:`relight`), as the renderer
 lights a synthetic scene, before the operators run. The fixed train / held-out split of the
 repository's real photos is :mod:`.real_split`.
+
+:func:`paint_removed_copies` gives each photo a counterfactual: the same pixels with the lane paint
+inpainted from the road around it (:func:`.paint.remove_paint`), nothing else changed, its
+visibility measured at the paint mask as every copy's is (near 0). Beside the photo's degraded
+copies it is the pair that only the paint tells apart.
 """
 
 from __future__ import annotations
@@ -28,15 +33,17 @@ import cv2
 import datasets
 import numpy as np
 
+from ..factors import FACTOR_KEYS, VISIBILITY_KEY
 from ..paths import PathOutsideRoot, refuse_links_out
 from .conditions import DEFAULT_MIX, check_conditions, check_mix, condition_cycle, sample_plan
 from .describe import describe_conditions
 from .frame import Frame, to_float, to_uint8
 from .images import load_image
-from .paint import MIN_PAINT_PIXELS, paint_mask, road_paint_mask
+from .paint import MIN_PAINT_PIXELS, paint_mask, remove_paint, road_paint_mask
 from .scenes import AMBIENT
 from .schema import empty_row
 from .synth import apply_plan, check_seed, encode_png, image_rng, rows_to_dataset
+from .visibility import measure_visibility
 
 #: ``source`` of a degraded copy: this prefix and the photo's file name, so the copies of one
 #: photo share it (the training monitor holds out whole photos by it, :mod:`cleanmap_train.train.samples`).
@@ -197,6 +204,33 @@ def degrade_photos(pairs: Sequence[PhotoPair], n_per_image: int, seed: int,
                                                        illumination_mode=frame.info.get("illumination_mode")),
                        condition=plan.condition, source=f"{DEGRADED_SOURCE_PREFIX}{pair.image.name}")
             rows.append(row)
+    return rows_to_dataset(rows)
+
+
+#: The id suffix of a photo's paint-removed copy.
+PAINT_REMOVED_SUFFIX = "paint-removed"
+
+
+def paint_removed_copies(pairs: Sequence[PhotoPair], image_size: int | None = None) -> datasets.Dataset:
+    """One copy of every photo with its lane paint removed (rows follow FEATURES): the photo at
+    ``image_size`` (:func:`load_photo`), its paint inpainted (:func:`.paint.remove_paint`), labelled
+    as a clear day whose paint is worn away over its whole length (``degradation`` 10, the
+    generator's worn fraction), every other severity 0, ``occlusion`` null (the photo's own vehicles
+    are not annotated) and the visibility measured at the paint mask. ``source`` is the photo's, as
+    for its degraded copies."""
+    rows = []
+    for pair in pairs:
+        base = load_photo(pair, image_size)
+        image = remove_paint(base.image, base.lane_mask)
+        row = empty_row()
+        labels = {k: 0 for k in FACTOR_KEYS}
+        labels.update(degradation=10, occlusion=None)
+        labels[VISIBILITY_KEY] = measure_visibility(image, base.lane_mask).score
+        row.update(labels)
+        row.update(id=f"{pair.image.stem}-{PAINT_REMOVED_SUFFIX}", image={"bytes": encode_png(image), "path": None},
+                   description=describe_conditions("A road photo", "clear_day", labels),
+                   condition="clear_day", source=f"{DEGRADED_SOURCE_PREFIX}{pair.image.name}")
+        rows.append(row)
     return rows_to_dataset(rows)
 
 

@@ -13,22 +13,36 @@ to the data stage. Both read the fixture frames, whose clock band is already cro
 * :func:`culane_day_night`: a categorical check (:mod:`cleanmap_train.evaluation.categorical`)
   with ``day`` as the reference: the AUROC of each score (illumination, visibility, DPCS ...)
   for telling the day frames from the night frames, oriented "higher = clearer".
+* :func:`adverse_conditions`: the same check with the ACDC condition frames (``acdc_conditions/``,
+  real fog, night, rain and snow drives that no one here degraded; one category per ACDC folder)
+  against the held-out CULane day frames, and all ACDC frames pooled (``adverse``).
+* :func:`culane_counterfactual`: the counterfactual checks of :mod:`cleanmap_train.evaluation.counterfactual`
+  on the held-out frames: a contrast-keeping edit of every frame and, where the paint finder finds
+  paint inside CULane's lines, the frame with that paint removed, beside the frame's own scores.
 """
 
 from __future__ import annotations
 
 from collections import Counter
+from collections.abc import Mapping
 from pathlib import Path
 
 import datasets
+import numpy as np
 
 from ..data.culane_clips import annotated_visible_count, culane_rows, load_culane_split, training_rows
+from ..data.photos import IMAGE_SUFFIXES, PhotoError
+from ..paths import PathOutsideRoot, refuse_links_out
 from .scorer import MODEL_DIR
 
 REPORT_DIR = "culane"
 DAY, NIGHT = "day", "night"
 HEADLINE_TASK = "lane_count"
 HEADLINE_SCORES = ("illumination", "visibility", "dpcs")
+#: The ACDC condition frames under the real fixtures, one folder per ACDC condition label.
+ACDC_DIR = "acdc_conditions"
+ACDC_CONDITIONS = ("fog", "night", "rain", "snow")
+ACDC_PREFIX, ADVERSE = "acdc_", "adverse"
 
 
 def culane_training_rows(size: int | None, root: str | Path | None = None) -> datasets.Dataset:
@@ -139,14 +153,140 @@ def day_night_report(predictions, categories: dict[str, str], data: str = "", mo
     return rep
 
 
+def acdc_frames(root: str | Path | None = None) -> dict[str, Path]:
+    """``{"acdc_<condition>/<file>": path}`` of the ACDC frames under ``root`` (default the real
+    fixtures' ``acdc_conditions``), one folder per condition of :data:`ACDC_CONDITIONS`; a missing
+    folder, an empty one or a link out of it raises :class:`~cleanmap_train.data.photos.PhotoError`."""
+    from ..data.real_split import DEFAULT_REAL_ROOT
+
+    base = Path(root) if root is not None else DEFAULT_REAL_ROOT / ACDC_DIR
+    out = {}
+    for cond in ACDC_CONDITIONS:
+        d = base / cond
+        if not d.is_dir():
+            raise PhotoError(f"{d}: no such folder of ACDC {cond} frames")
+        files = sorted(p for p in d.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
+        if not files:
+            raise PhotoError(f"{d}: no frames ({', '.join(IMAGE_SUFFIXES)})")
+        try:
+            refuse_links_out(d, files)
+        except PathOutsideRoot as e:
+            raise PhotoError(f"{e} (a link out of the folder is not followed)") from None
+        out.update({f"{ACDC_PREFIX}{cond}/{p.name}": p for p in files})
+    return out
+
+
+def adverse_report(culane_predictions, acdc_predictions, day_ids, data: str = "", model: str = "") -> dict:
+    """The categorical report of the CULane day frames (``day``, the reference) against each ACDC
+    condition (``acdc_fog`` ...), plus ``headline``: per score of :data:`HEADLINE_SCORES`, the AUROC
+    of the day frames against every ACDC frame pooled (``adverse``) and against each condition."""
+    from ..evaluation.categorical import categorical_report
+
+    preds = [p for p in culane_predictions if p["id"] in day_ids] + list(acdc_predictions)
+    cats = {p["id"]: DAY for p in preds if p["id"] in day_ids}
+    cats.update({p["id"]: p["id"].split("/", 1)[0] for p in acdc_predictions})
+    rep = categorical_report(preds, cats, reference=DAY, data_description=data, pred_name=model,
+                             column="CULane day / ACDC condition")
+    pooled = categorical_report(preds, {k: (DAY if v == DAY else ADVERSE) for k, v in cats.items()}, reference=DAY)
+    rep["headline"] = {s: {ADVERSE: pooled["scores"][s]["auroc"].get(ADVERSE) if s in pooled["scores"] else None,
+                           **{c: rep["scores"][s]["auroc"].get(c) if s in rep["scores"] else None
+                              for c in sorted(set(cats.values()) - {DAY})}}
+                       for s in HEADLINE_SCORES}
+    return rep
+
+
+def adverse_conditions(scorer, out_dir: str | Path, day_rows: Mapping[str, dict], root: str | Path | None = None,
+                       model: str = "") -> dict:
+    """Score the ACDC frames and write :func:`adverse_report` (``categorical.json`` / ``.md`` and the
+    scores in ``scores.jsonl``) into ``out_dir``; ``day_rows``: the held-out CULane day frames' rows."""
+    from ..evaluation.categorical import write_categorical_report
+    from ..evaluation.io import read_predictions
+    from .real_photos import score_images
+
+    out = Path(out_dir)
+    frames = acdc_frames(root)
+    score_images(scorer, frames, out / "scores.jsonl")
+    acdc = read_predictions(out / "scores.jsonl")
+    rep = adverse_report(list(day_rows.values()), acdc, set(day_rows),
+                         f"{len(day_rows)} held-out CULane day frames against {len(acdc)} ACDC frames "
+                         f"({', '.join(ACDC_CONDITIONS)}; data_cards/real_fixtures.md)", model)
+    write_categorical_report(rep, out)
+    return rep
+
+
+def frame_paint(image: np.ndarray, lines) -> np.ndarray | None:
+    """The paint inside a frame's CULane lines (:func:`~cleanmap_train.data.paint.paint_mask` of their
+    bands), or None when it finds less than :data:`~cleanmap_train.data.paint.MIN_PAINT_PIXELS`."""
+    from ..data.lane_importers import line_bands
+    from ..data.paint import MIN_PAINT_PIXELS, paint_mask
+
+    h, w = image.shape[:2]
+    inside = [[(x, y) for x, y in pts if 0 <= x <= w - 1 and 0 <= y <= h - 1] for pts in lines]
+    bands = line_bands((h, w), [p for p in inside if len(p) >= 2])
+    if not bands:
+        return None
+    paint = paint_mask(image, np.any(bands, axis=0))
+    return paint if paint.sum() >= MIN_PAINT_PIXELS else None
+
+
+def culane_counterfactual(scorer, out_dir: str | Path, rows: Mapping[str, dict], root: str | Path | None = None,
+                          size: int | None = None) -> dict:
+    """The counterfactual checks on the held-out CULane frames (``rows``: their scored rows by id):
+    the edits' images under ``out_dir/images``, their scores in ``out_dir/scores.jsonl``, the
+    summary (:func:`cleanmap_train.demo.real_checks.counterfactual_section`) in ``counterfactual.json``
+    / ``.md``. ``size``: the scorer's input side, at which the paint is measured."""
+    from ..atomic import write_json, write_text
+    from ..data.frame import Frame
+    from ..data.images import load_image
+    from ..data.lane_importers import read_culane_lines
+    from .real_checks import counterfactual_images, counterfactual_markdown, counterfactual_section
+    from .real_ordering import MEASURES, row_measures
+    from .real_photos import MEASURE_NAMES, score_images
+
+    out = Path(out_dir)
+    frames = {}
+    for f in load_culane_split(root).heldout:
+        image = np.array(load_image(f.image, str(f.image), mode="RGB"))
+        frames[f.id] = Frame(image=image, lane_mask=frame_paint(image, read_culane_lines(f.lines)))
+    paths = counterfactual_images(frames, out / "images", lambda i: Path(i).with_suffix(".png").as_posix()
+                                  .replace("/", "__"))
+    cf_rows = score_images(scorer, {f"{e}/{p}": q for (p, e), q in paths.items()}, out / "scores.jsonl")
+    values = {m: {p: row_measures(rows[p])[m] for p in frames} for m in MEASURES}
+    edited = {m: {(p, e): row_measures(cf_rows[f"{e}/{p}"])[m] for p, e in paths} for m in MEASURES}
+    section = counterfactual_section(values, edited, frames, paths, size)
+    section["n_frames"], section["n_with_paint"] = len(frames), sum(f.lane_mask is not None for f in frames.values())
+    write_json(out / "counterfactual.json", section)
+    write_text(out / "counterfactual.md", "\n".join(
+        ["# Counterfactual checks on held-out CULane frames", "",
+         f"{section['n_frames']} frames, {section['n_with_paint']} with paint found inside CULane's lines "
+         "(the paint removal and the `measured` column use those).", "",
+         *counterfactual_markdown(section, MEASURE_NAMES)]))
+    return section
+
+
 def stage_culane(ctx) -> dict:
     """Both checks on the run's exported model (``model/``), written under ``culane/``."""
     model = ctx.path(MODEL_DIR)
     scorer = _open(model)
+    from ..jsonl import read_jsonl
+    from .real_checks import input_size
+
     lq = culane_lane_questions(model, ctx.path(REPORT_DIR, "lane_questions"), scorer=scorer)
     dn = culane_day_night(model, ctx.path(REPORT_DIR, "day_night"), scorer=scorer)
     h = lq["headline"]
     ctx.say(f"CULane held out: line count {100 * h['accuracy']:.1f}% right (majority {100 * h['majority_accuracy']:.1f}%); "
             "day vs night AUROC " + ", ".join(f"{k} {'-' if v is None else f'{v:.3f}'}" for k, v in dn["headline"].items()))
+    rows = {str(r["id"]): r for r in read_jsonl(ctx.path(REPORT_DIR, "day_night", "scores.jsonl"))}
+    days = day_night_categories()
+    adverse = adverse_conditions(scorer, ctx.path(REPORT_DIR, "conditions"),
+                                 {k: r for k, r in rows.items() if days.get(k) == DAY}, model=str(model))
+    ctx.say("CULane day vs ACDC adverse frames AUROC " + ", ".join(
+        f"{k} {'-' if v[ADVERSE] is None else format(v[ADVERSE], '.3f')}" for k, v in adverse["headline"].items()))
+    cf = culane_counterfactual(scorer, ctx.path(REPORT_DIR, "counterfactual"), rows, size=input_size(scorer))
+    ctx.say(f"CULane counterfactuals: S_L within 1 under contrast-keeping edits {cf['s_l']['contrast_kept']['within']:.0%}, "
+            f"lower with the paint removed {cf['s_l'].get('paint_removed', {}).get('lower', float('nan')):.0%}")
     return {"lane_questions": {"headline": h, "overall": lq["overall"]}, "day_night": dn["headline"],
-            "n_heldout": lq["n_images"]}
+            "n_heldout": lq["n_images"], "adverse": adverse["headline"],
+            "counterfactual": {m: {"contrast_kept": c["contrast_kept"]["within"],
+                                   "paint_removed": c.get("paint_removed", {}).get("lower")}
+                               for m, c in cf.items() if m in ("s_l", "expected_visibility", "measured")}}

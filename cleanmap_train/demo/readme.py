@@ -351,10 +351,38 @@ def _real_section(r: dict, trained_on_real: bool) -> list[str]:
               f"photo it was made from; a tie is not ordered. Severities {r['severities']}:", "",
               *_ordering_table(r), ""]
     lines += [_order_target_line(r, m) for m in r["ordering"]]
+    if "measured" in r:
+        lines += _measured_lines(r["measured"])
     lines += ["", "Report: [real_photos/report.md](real_photos/report.md) (per degradation); scores: "
               "`scores/real.jsonl`, `scores/real_degraded.jsonl`.", "",
               "![held-out real photos with their scores](real_photos/photos.png)", "",
               "![degraded copies](real_photos/examples.png)", ""]
+    return lines
+
+
+def _measured_lines(m: dict) -> list[str]:
+    """The measured checks of the real-photo stage (``real_photos/report.md``, docs/results.md)."""
+    from .real_checks import KEPT_TARGET, PAIR_TARGETS, REMOVED_TARGET
+
+    names = {"s_l": "S_L", "expected_visibility": "E[S]"}
+    lines = ["", f"Measured reference: {m['n_labelled']} images (photos with a paint mask and their copies) labelled "
+             "with the visibility measured at the photo's paint mask, as the generator labels its images"
+             + (f" (at the scorer's {m['input_size']} px input)" if m.get("input_size") else "")
+             + "; a pair counts where two measured visibilities differ by 2 or more.", "",
+             "| measure | measured pairs ordered | SRCC with the measured visibility | contrast-keeping edits: within 1 "
+             "| paint removed: lower |", "|---|---|---|---|---|"]
+    for k, v in m["pairs"].items():
+        cf = m["counterfactual"].get(k, {})
+        goal = PAIR_TARGETS.get(k)
+        lines.append(f"| {names.get(k, k)} | {_pct(v['share_ordered'])} of {v['n_pairs']} (target {_pct(goal)}: "
+                     f"{_met(_at_least(v['share_ordered'], goal))}) | {_f(m['srcc'].get(k), 2)} | "
+                     f"{_pct(cf.get('contrast_kept'))} | {_pct(cf.get('paint_removed'))} |")
+    peers = {k: v for k, v in m["srcc"].items() if k not in m["pairs"]}
+    lines += ["", "Generic peers against the measured visibility, SRCC: "
+              + ", ".join(f"{k} {_f(v, 2)}" for k, v in peers.items())
+              + f". Targets: S_L within 1 under the contrast-keeping edits in {_pct(KEPT_TARGET)} of photos, lower "
+              f"with the paint removed in {_pct(REMOVED_TARGET)}."]
+    lines += [f"- {t}" for t in m.get("severity_notes", [])]
     return lines
 
 
@@ -422,7 +450,28 @@ def _culane_section(c: dict) -> list[str]:
             f"({_met(h['accuracy'] > h['majority_accuracy'])}). Day against night, AUROC: {auroc} (the night clip "
             "was filmed from another mount, so part of the difference is the camera). Reports: "
             "[culane/lane_questions/lane_questions.md](culane/lane_questions/lane_questions.md), "
-            "[culane/day_night/categorical.md](culane/day_night/categorical.md).", ""]
+            "[culane/day_night/categorical.md](culane/day_night/categorical.md).", "", *_adverse_lines(c)]
+
+
+def _adverse_lines(c: dict) -> list[str]:
+    """The ACDC condition frames against the CULane day frames, and the CULane counterfactuals."""
+    lines = []
+    if c.get("adverse"):
+        conds = [k for k in next(iter(c["adverse"].values())) if k != "adverse"]
+        lines += ["Real adverse conditions no one here drew: the ACDC frames (`fixtures/real_images/acdc_conditions/`) "
+                  "against the held-out CULane day frames, AUROC (higher = the day frames score clearer; "
+                  "[culane/conditions/categorical.md](culane/conditions/categorical.md)):", "",
+                  "| score | all ACDC frames | " + " | ".join(conds) + " |", "|---|---|" + "---|" * len(conds)]
+        lines += [f"| {s} | {_f(v['adverse'])} | " + " | ".join(_f(v.get(k)) for k in conds) + " |"
+                  for s, v in c["adverse"].items()]
+        lines.append("")
+    if c.get("counterfactual"):
+        cf = c["counterfactual"]
+        lines += ["Counterfactual edits of the held-out CULane frames "
+                  "([culane/counterfactual/counterfactual.md](culane/counterfactual/counterfactual.md)): "
+                  + "; ".join(f"{k}: within 1 under contrast-keeping edits {_pct(v['contrast_kept'])}, lower with "
+                              f"the paint removed {_pct(v['paint_removed'])}" for k, v in cf.items()) + ".", ""]
+    return lines
 
 
 # ----------------------------------------------------------------------------- the documents

@@ -36,11 +36,13 @@ from ..data.synth import apply_steps
 from ..jsonl import read_jsonl
 from ..streams import stream
 from .config import RealPhotoSettings, resolve_path
+from .real_checks import checks_markdown, input_size, measured_checks, measured_summary
 from .real_ordering import MEASURES, Copy, ordering_report, row_measures
 from .runner import StageContext
 from .scorer import open_scorer
 
 REAL_SCORES, DEGRADED_SCORES = "scores/real.jsonl", "scores/real_degraded.jsonl"
+COUNTERFACTUAL_SCORES = "scores/real_counterfactual.jsonl"
 REPORT_DIR = "real_photos"
 #: The random-stream purpose of the report's degraded copies (:data:`cleanmap_train.streams.PURPOSES`).
 REPORT_STREAM = "real_photo_report"
@@ -123,16 +125,17 @@ def _file_name(photo_id: str) -> str:
     return Path(photo_id).with_suffix(".png").as_posix().replace("/", "__")
 
 
-def make_images(settings: RealPhotoSettings, photos: Sequence[RealPhoto], out_dir: Path
-                ) -> tuple[dict[str, Path], list[Copy], dict[str, Path]]:
+def make_images(settings: RealPhotoSettings, photos: Sequence[RealPhoto], out_dir: Path,
+                frames: Sequence[Frame] | None = None) -> tuple[dict[str, Path], list[Copy], dict[str, Path]]:
     """Write each photo at ``max_side`` (``clear/``) and its degraded copies (``degraded/<name>/s<sev>/``)
     as PNG. Returns (photo id -> clear PNG, the copies, copy id -> PNG); copy ``c`` of photo ``i``
     under degradation ``j`` draws from the stream ``(seed, "real_photo_report", i, j, c)``
-    (:mod:`cleanmap_train.streams`: never the draws of a training image)."""
+    (:mod:`cleanmap_train.streams`: never the draws of a training image). ``frames``: the photos'
+    :func:`photo_frame` where the caller has them already."""
     specs = check_degradations(settings.degradations)
     names = list(specs)
     plan = copy_plan(len(photos), names, settings.severities, settings.copies_per_degradation)
-    frames = [photo_frame(p, settings.max_side) for p in photos]
+    frames = list(frames) if frames is not None else [photo_frame(p, settings.max_side) for p in photos]
     clear = {}
     for p, f in zip(photos, frames, strict=True):
         target = out_dir / "clear" / _file_name(p.id)
@@ -265,6 +268,8 @@ def report_markdown(rep: dict) -> str:
                       f"{a['n_pairs']} pairs ordered ({_pct(a['share_ordered'])}, {a['tied']} tied); target met: "
                       f"**{'yes' if rep['target_met'][m]['moderate'] else 'no'}**."]
         lines.append("")
+    if "measured" in rep:
+        lines += checks_markdown(rep["measured"], names, MEASURE_NAMES)
     lines += ["![degraded examples](examples.png)", "",
               "Per-photo and per-copy scores: `report.json` (`photos`, `copies`), `../scores/real.jsonl`, "
               "`../scores/real_degraded.jsonl`.", ""]
@@ -356,7 +361,8 @@ def stage_real_photos(ctx: StageContext) -> dict:
     root = resolve_path(s.root)
     photos = select_photos(heldout_photos(root), s.max_photos)
     out_dir = ctx.path(REPORT_DIR)
-    clear, copies, copy_paths = make_images(s, photos, out_dir)
+    frames = {p.id: photo_frame(p, s.max_side) for p in photos}
+    clear, copies, copy_paths = make_images(s, photos, out_dir, list(frames.values()))
     folders = {p.folder: sum(q.folder == p.folder for q in photos) for p in photos}
     ctx.say(f"{len(photos)} held-out real photos ({', '.join(f'{g} {n}' for g, n in folders.items())}); "
             f"{len(copies)} degraded copies ({', '.join(s.degradations)} at severities {s.severities})")
@@ -364,6 +370,10 @@ def stage_real_photos(ctx: StageContext) -> dict:
     clear_rows = score_images(scorer, clear, ctx.path(REAL_SCORES))
     copy_rows = score_images(scorer, copy_paths, ctx.path(DEGRADED_SCORES))
     order = orderings(clear_rows, copy_rows, copies)
+    checks = measured_checks(frames, clear, clear_rows, copies, copy_paths, copy_rows,
+                             degradations=check_degradations(s.degradations), severities=s.severities, seed=s.seed,
+                             size=input_size(scorer), out_dir=out_dir, file_name=_file_name,
+                             score=lambda images: score_images(scorer, images, ctx.path(COUNTERFACTUAL_SCORES)))
     data = (f"{len(photos)} real road photos from {s.root} ("
             + ", ".join(f"{g}: {n}" for g, n in folders.items())
             + "), the held-out side of its fixed split (split.json; training uses only the other side), "
@@ -380,7 +390,7 @@ def stage_real_photos(ctx: StageContext) -> dict:
                               "moderate": None if o["moderate"] is None
                               else bool(o["moderate"]["all_pairs"]["share_ordered"] >= ORDER_TARGET)}
                           for m, o in order.items()},
-           "folders": folder_means(photos, clear_rows), "ordering": order,
+           "folders": folder_means(photos, clear_rows), "ordering": order, "measured": checks,
            "comparison": compare_means(clear_rows, copy_rows, copies),
            "photos": [{"id": p.id, "folder": p.folder, **row_measures(clear_rows[p.id]),
                        "dpcs": clear_rows[p.id]["dpcs"], "c_l": clear_rows[p.id]["c_l"]} for p in photos],
@@ -394,9 +404,15 @@ def stage_real_photos(ctx: StageContext) -> dict:
         a = o["overall"]["all_pairs"]
         ctx.say(f"{MEASURE_NAMES[m]}: clear photo higher in {a['ordered']} of {a['n_pairs']} pairs "
                 f"({_pct(a['share_ordered'])}, {a['tied']} tied; target {_pct(ORDER_TARGET)})")
+    summary = measured_summary(checks)
+    for m, v in summary["pairs"].items():
+        ctx.say(f"{MEASURE_NAMES[m]}: measured pairs ordered {_pct(v['share_ordered'])} of {v['n_pairs']}, SRCC with "
+                f"the measured visibility {summary['srcc'][m]:.2f}; contrast kept within 1: "
+                f"{_pct(summary['counterfactual'][m]['contrast_kept'])}, paint removed lower: "
+                f"{_pct(summary['counterfactual'][m]['paint_removed'])}")
     return {"n_photos": len(photos), "n_highway": len(photos), "n_degraded": len(copies), "data": data,
             "folders": rep["folders"], "comparison": rep["comparison"], "target": ORDER_TARGET,
             "target_met": rep["target_met"], "scorer": rep["scorer"], "severities": rep["severities"],
             "ordering": {m: {"overall": o["overall"], "moderate": o["moderate"],
                              "by_severity": {k: v["overall"] for k, v in o["by_severity"].items()}}
-                         for m, o in order.items()}}
+                         for m, o in order.items()}, "measured": summary}

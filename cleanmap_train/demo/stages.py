@@ -313,7 +313,8 @@ def real_photo_peers(ctx: StageContext) -> dict:
     s, a = ctx.config.real, ctx.config.alignment
     photos = select_photos(heldout_photos(resolve_path(s.root)), s.max_photos)
     rows = {str(r["id"]): r for rel in (REAL_SCORES, DEGRADED_SCORES) for r in read_jsonl(ctx.path(rel))}
-    rep = rendered_copies(s, photos, rows, n_resamples=a.bootstrap_resamples, seed=a.seed, moderate=MODERATE)
+    rep = rendered_copies(s, photos, rows, n_resamples=a.bootstrap_resamples, seed=a.seed, moderate=MODERATE,
+                          input_size=recipe_image_size(ctx.config))
     ctx.path("alignment", "real_peers.json").write_text(json.dumps(rep, indent=2) + "\n")
     ctx.path("alignment", "real_peers.md").write_text(real_photo_markdown(rep))
     for part in ("as_they_are", "moderate"):

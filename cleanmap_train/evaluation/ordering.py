@@ -7,6 +7,10 @@ set of pairs, a pair is *ordered* when the clear image's value is strictly highe
 equal and *reversed* otherwise: ``share_ordered`` = ordered / pairs (a tie is not an ordering)
 and ``concordance`` = (ordered + tied / 2) / pairs, the usual rank statistic (the AUC of telling
 the clear images from the degraded ones).
+
+:func:`measured_order` orders pairs by a measured reference instead (the visibility measured at
+the photo's lane paint, :mod:`cleanmap_train.data.copy_labels`): only pairs whose references
+differ by at least :data:`MEASURED_MARGIN` count, and the image measured clearer should score higher.
 """
 
 from __future__ import annotations
@@ -34,3 +38,20 @@ def same_photo_order(pairs: Iterable[tuple[float, float]]) -> dict:
     """Counts over matched (clear value, degraded value) pairs."""
     p = np.asarray(list(pairs), float).reshape(-1, 2)
     return _counts(p[:, 0] - p[:, 1])
+
+
+#: Two images of one photo form a pair of the measured check only when their measured
+#: visibilities differ by at least this (S_L points): a smaller difference is no ordering to get right.
+MEASURED_MARGIN = 2.0
+
+
+def measured_order(pairs: Iterable[tuple[float, float, float, float]], margin: float = MEASURED_MARGIN) -> dict:
+    """Counts over pairs ``(reference a, value a, reference b, value b)`` whose references differ
+    by at least ``margin``: a pair is ordered when the image with the higher reference has the
+    strictly higher value. Adds ``n_below_margin``, the pairs left out."""
+    p = np.asarray(list(pairs), float).reshape(-1, 4)
+    dref = p[:, 0] - p[:, 2]
+    keep = np.abs(dref) >= margin
+    out = _counts(np.sign(dref[keep]) * (p[keep, 1] - p[keep, 3]))
+    out["n_below_margin"] = int((~keep).sum())
+    return out

@@ -185,7 +185,8 @@ def real_photo_comparison(labels: Mapping[str, float], values: Mapping[str, Mapp
         moderate: the severity range pooled as "moderate" (inclusive).
     Returns:
         ``{"as_they_are": peer_comparison over the clear photos, "moderate": over the clear photos
-        and their copies at moderate severities, "moderate_copies": over those copies alone,
+        and their copies at moderate severities, "moderate_copies": over those copies alone, "all":
+        over the clear photos and every copy,
         "pairs_moderate": {measure: share of (clear, moderate copy) pairs ordered, all pairs and
         same photo}, "n_photos", "n_moderate_copies", "moderate_severities"}``.
     """
@@ -200,8 +201,11 @@ def real_photo_comparison(labels: Mapping[str, float], values: Mapping[str, Mapp
                                {m: [values[m][i] for i in ids] for m in peer_names},
                                n_resamples=n_resamples, seed=seed)
 
+    every = [i for i, p, _ in copies if i in labels and p in labels]
     out = {"n_photos": len(clear), "n_moderate_copies": len(mod), "moderate_severities": [lo, hi],
            "as_they_are": compare(clear)}
+    if every:
+        out["all"] = compare(clear + every)
     if mod:
         out["moderate"] = compare(clear + [i for i, _, _ in mod])
         out["moderate_copies"] = compare([i for i, _, _ in mod])
@@ -262,6 +266,8 @@ def real_photo_markdown(rep: Mapping) -> str:
              f"Label: the visibility measured at each photo's lane mask. {rep['n_photos']} photos as they are, "
              f"{rep['n_moderate_copies']} copies at severities {lo}-{hi}.", "",
              "## As they are", "", *comparison_markdown(rep["as_they_are"], "the measured label"), ""]
+    if "all" in rep:
+        lines += ["## As they are and every copy", "", *comparison_markdown(rep["all"], "the measured label"), ""]
     if "moderate" in rep:
         lines += [f"## As they are and at severities {lo}-{hi}", "",
                   *comparison_markdown(rep["moderate"], "the measured label"), "",
