@@ -34,7 +34,7 @@ from ..config import ConfigError
 COMMANDS: dict[str, tuple[str, str]] = {
     "confidence": ("confidence", "GCS and DPCS from factor scores"),
     "data": ("data", "make, import, validate and look at datasets"),
-    "annotate": ("annotate", "human ratings with Label Studio: config, tasks, import"),
+    "annotate": ("annotate", "human ratings with Label Studio: config, tasks, push, import"),
     "demo": ("demo", "run the whole method on the embedded default (CPU, no downloads)"),
     "fusion": ("fusion", "confidence-driven local map fusion and map update"),
     "eval": ("evaluate", "evaluate scores against references"),

@@ -1,7 +1,8 @@
 """``cleanmap annotate``: human ratings with Label Studio (docs/annotation.md).
 
 ``config`` prints the labeling config of a factor set, ``tasks`` writes Label Studio tasks with
-the scorer's answers as predictions, ``import`` reads a Label Studio export back into
+the scorer's answers as predictions, ``push`` fills a Label Studio project with them through its
+REST API, ``import`` reads a Label Studio export back into
 fleet-annotation rows with their raters and prints the raters' agreement. Thin: the work is in
 :mod:`cleanmap_train.annotate`. Bad input is one line naming the file and the task (exit 2).
 """
@@ -9,13 +10,14 @@ fleet-annotation rows with their raters and prints the raters' agreement. Thin: 
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
 from .. import atomic
 
 
 def register(sub) -> None:
-    p = sub.add_parser("annotate", help="human ratings with Label Studio: config, tasks, import",
+    p = sub.add_parser("annotate", help="human ratings with Label Studio: config, tasks, push, import",
                        description="Rate images in Label Studio with the scorer's answers filled in, and "
                                    "bring the ratings back (docs/annotation.md).")
     asub = p.add_subparsers(dest="annotate_command", required=True, metavar="SUBCOMMAND")
@@ -48,6 +50,27 @@ def register(sub) -> None:
                          help="the model directory that scored: the predictions' model version is its fingerprint")
     version.add_argument("--model-version", help="the predictions' model version (default: the scores file's hash)")
     t.set_defaults(func=run_tasks, kept_on_write_failure=lambda args: f"no tasks were written to {args.out}")
+
+    u = asub.add_parser("push", help="a Label Studio project with the tasks and their predictions (REST API)",
+                        description="Create the project with the labeling config, add a local-files storage, "
+                                    "import the tasks not yet there with their predictions and set the model "
+                                    "version that prelabels them; pushing again adds nothing.")
+    u.add_argument("--url", default=os.environ.get("LABEL_STUDIO_URL"),
+                   help="Label Studio's address, e.g. http://localhost:8080 (default: $LABEL_STUDIO_URL)")
+    u.add_argument("--token", default=os.environ.get("LABEL_STUDIO_API_KEY"),
+                   help="a personal access token or a legacy token (default: $LABEL_STUDIO_API_KEY, which "
+                        "keeps it out of the process list)")
+    u.add_argument("--tasks", type=Path, required=True, help="the tasks file `cleanmap annotate tasks` wrote")
+    labels = u.add_mutually_exclusive_group(required=True)
+    labels.add_argument("--config", type=Path, help="the labeling config `cleanmap annotate config` wrote")
+    labels.add_argument("--factors", help="make the labeling config of this factor set (as `annotate config`)")
+    u.add_argument("--title", required=True, help="the project's title (a project with it is reused)")
+    u.add_argument("--local-files-root", type=Path,
+                   help="add a local-files storage for this folder (on the server's machine, inside its "
+                        "LABEL_STUDIO_LOCAL_FILES_DOCUMENT_ROOT): the tasks' images are served from it")
+    u.add_argument("--wait", type=float, default=0.0, metavar="SECONDS",
+                   help="wait up to SECONDS for a Label Studio that is still starting (default 0)")
+    u.set_defaults(func=run_push)
 
     i = asub.add_parser("import", help="a Label Studio export (JSON or JSON-MIN) into fleet-annotation rows",
                         description="Every submitted rating with its rater; several raters per image kept apart; "
@@ -101,6 +124,39 @@ def run_tasks(args) -> int:
     left = f"; {made.error_rows} error row(s) (unreadable images) left out" if made.error_rows else ""
     print(f"wrote {len(made.tasks)} task(s) to {args.out} (model version {made.model_version}, "
           f"order: {args.order}){left}")
+    return 0
+
+
+def run_push(args) -> int:
+    from ..annotate.config import labeling_config
+    from ..annotate.label_studio import LabelStudio, LabelStudioError
+    from ..annotate.push import PushError, push, read_config, read_tasks
+    from . import UsageError
+
+    if not args.url:
+        raise UsageError("--url: give Label Studio's address or set LABEL_STUDIO_URL")
+    if not args.wait >= 0:
+        raise UsageError(f"--wait must be >= 0, got {args.wait}")
+    try:
+        config = read_config(args.config) if args.config else labeling_config(_factors(args.factors))
+        tasks, version = read_tasks(args.tasks)
+        ls = LabelStudio(args.url, args.token or "")
+        if args.wait:
+            ls.wait_up(args.wait)
+        done = push(ls, tasks, version, config, args.title, local_files_root=args.local_files_root)
+    except (PushError, LabelStudioError, ValueError) as e:
+        raise UsageError(str(e)) from None
+    print(f"{ls.url}: project {args.title!r} (id {done.project_id}) "
+          + ("created with the labeling config" if done.project_created else "already there, same labeling config"))
+    if done.storage:
+        print(f"local-files storage {Path(args.local_files_root).expanduser().resolve()}: {done.storage}")
+    print(f"{done.imported} task(s) imported with {done.predictions} prediction(s); "
+          f"{done.already_there} already in the project")
+    if done.model_version:
+        print(f"model version for prelabelling: {done.model_version} ({'set' if done.model_version_set else 'already set'})")
+    else:
+        print("the tasks carry no predictions: no model version set")
+    print(f"{'open' if done.changed else 'nothing changed; open'} {ls.url}/projects/{done.project_id}/")
     return 0
 
 

@@ -1,6 +1,8 @@
 """A real Label Studio for the round-trip test: started on a free port with a temporary data dir,
 driven through its HTTP API as two raters (personal access tokens: a session login creates a
-refresh token, exchanged for an access token at ``/api/token/refresh``)."""
+refresh token, exchanged for an access token at ``/api/token/refresh``). The user it starts with
+also has a legacy token (``LABEL_STUDIO_USER_TOKEN``, legacy tokens enabled), as
+docs/annotation.md starts it."""
 
 from __future__ import annotations
 
@@ -33,12 +35,13 @@ def free_port() -> int:
 class Server:
     """``label-studio start`` in its own process group, stopped (that group only) on exit."""
 
-    def __init__(self, exe: Path, data_dir: Path, document_root: Path, owner: tuple[str, str]):
+    def __init__(self, exe: Path, data_dir: Path, document_root: Path, owner: tuple[str, str], legacy_token: str):
         self.port = free_port()
         self.url = f"http://127.0.0.1:{self.port}"
         self.log = data_dir / "label-studio.log"
         data_dir.mkdir(parents=True, exist_ok=True)
         env = {**os.environ, "LABEL_STUDIO_USERNAME": owner[0], "LABEL_STUDIO_PASSWORD": owner[1],
+               "LABEL_STUDIO_USER_TOKEN": legacy_token, "LABEL_STUDIO_ENABLE_LEGACY_API_TOKEN": "true",
                "LABEL_STUDIO_LOCAL_FILES_SERVING_ENABLED": "true",
                "LABEL_STUDIO_LOCAL_FILES_DOCUMENT_ROOT": str(document_root),
                "LABEL_STUDIO_DISABLE_SIGNUP_WITHOUT_LINK": "true", "SENTRY_DSN": "", "FRONTEND_SENTRY_DSN": ""}
@@ -86,7 +89,8 @@ class Client:
         r = s.post(url + "/api/token/", headers={"X-CSRFToken": s.cookies.get("csrftoken"), "Referer": url},
                    timeout=30)
         assert r.status_code == 201, r.text[:300]
-        access = requests.post(url + "/api/token/refresh", json={"refresh": r.json()["token"]}, timeout=30)
+        self.personal_access_token = r.json()["token"]
+        access = requests.post(url + "/api/token/refresh", json={"refresh": self.personal_access_token}, timeout=30)
         self.headers = {"Authorization": f"Bearer {access.json()['access']}"}
         self.user = self.get("/api/current-user/whoami")
 

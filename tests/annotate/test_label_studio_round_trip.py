@@ -1,10 +1,12 @@
-"""The round trip with a real Label Studio (``make test-annotate``): a project with the generated
-config, tasks with the scorer's predictions, ratings submitted through the API by two raters,
+"""The round trip with a real Label Studio (``make test-annotate``): ``cleanmap annotate push``
+makes a project with the generated config and the tasks with the scorer's predictions (again:
+nothing added), ratings submitted through the API by two raters,
 exported in both forms, imported back, a second import adding nothing, and ``cleanmap eval
 alignment`` scoring one rater's ratings. Skipped unless ``CLEANMAP_LABEL_STUDIO`` names a
 ``label-studio`` executable (it starts a server: about a minute)."""
 
 import json
+import re
 
 import pytest
 
@@ -18,6 +20,7 @@ pytestmark = pytest.mark.skipif(
     executable() is None, reason="Label Studio is not installed here, or CLEANMAP_LABEL_STUDIO does not name its "
                                  "label-studio: `make test-annotate` installs it into .venv-label-studio/ and runs this")
 
+LEGACY_TOKEN = "cleanmap-round-trip-token"
 IMAGES = ["road/a.png", "road/b.png", "road/c.png", "d.png"]
 #: What each rater submits per image (on the prompts' scales), None: the rater skips the task.
 ALICE = {"road/a.png": {"blur_day": 1, "illumination": 2, "degradation": 7, "occlusion": 0, "visibility": 8,
@@ -56,20 +59,37 @@ def test_label_studio_round_trip(tmp_path, capsys):
                  "--document-root", str(tmp_path), "--model-version", "cleanmap-test"]) == 0
     tasks = json.loads(tasks_file.read_text())
 
-    server = Server(executable(), tmp_path / "ls", tmp_path, ("alice@example.com", "alice-pass-1234"))
+    server = Server(executable(), tmp_path / "ls", tmp_path, ("alice@example.com", "alice-pass-1234"), LEGACY_TOKEN)
     try:
         show(f"label studio up after {server.wait_up():.0f} s on port {server.port}")
         alice = Client(server.url, "alice@example.com", "alice-pass-1234")
+        push = ["annotate", "push", "--url", server.url, "--tasks", str(tasks_file), "--factors", "clear_day",
+                "--title", "cleanmap ratings", "--local-files-root", str(images)]
+        capsys.readouterr()
+        assert main([*push, "--token", alice.personal_access_token]) == 0
+        pushed = capsys.readouterr().out
+        show(pushed)
+        assert "created with the labeling config" in pushed and "local-files storage" in pushed
+        assert "4 task(s) imported with 4 prediction(s); 0 already in the project" in pushed
+        # Label Studio 1.23 takes the first imported predictions' version itself; push sets it otherwise
+        assert re.search(r"model version for prelabelling: cleanmap-test \((already )?set\)", pushed)
+        pid = int(re.search(r"\(id (\d+)\)", pushed).group(1))
+        assert main([*push, "--token", LEGACY_TOKEN]) == 0  # again, with the token `label-studio start` gave
+        again = capsys.readouterr().out
+        show(again)
+        assert "already there, same labeling config" in again and ": already there" in again
+        assert "0 task(s) imported with 0 prediction(s); 4 already in the project" in again
+        assert "cleanmap-test (already set)" in again and "nothing changed" in again
+        project = alice.get(f"/api/projects/{pid}")
+        assert (project["title"], project["task_number"], project["model_version"], project["show_collab_predictions"]) == (
+            "cleanmap ratings", 4, "cleanmap-test", True)
+        assert project["label_config"] == labeling_config("clear_day").strip()  # kept, its last newline dropped
+        storages = alice.get("/api/storages/localfiles", project=pid)
+        assert [s["path"] for s in storages] == [str(images)]
         invite = alice.get("/api/invite")["invite_url"]
         bob = Client(server.url, "bob@example.com", "bob-pass-12345", invite=invite)
         assert bob.user["id"] != alice.user["id"]
-        project = alice.post("/api/projects", {"title": "cleanmap ratings", "label_config": labeling_config("clear_day")})
-        pid = project["id"]
         assert {p["id"] for p in bob.get("/api/projects")["results"]} == {pid}
-        alice.post("/api/storages/localfiles", {"project": pid, "path": str(images), "title": "images",
-                                                "use_blob_urls": False})
-        imported = alice.post(f"/api/projects/{pid}/import", tasks)
-        assert imported["task_count"] == 4 and imported["prediction_count"] == 4
         predictions = alice.get("/api/predictions", project=pid)
         assert sorted((p["model_version"], p["score"]) for p in predictions) == sorted(
             ("cleanmap-test", t["predictions"][0]["score"]) for t in tasks)
