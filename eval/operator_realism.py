@@ -12,7 +12,10 @@ none, so it is compared with the clear photos). Statistics by region
 / bottom thirds, saturation, Canny edge density, Laplacian variance, the clipped share and the
 share of flat blocks on the ground. Per operator and severity the table gives the mean over
 photos, and for the real frames their mean and range; ``outside`` counts the statistics that
-fall outside the real frames' range. Writes ``OUT/operator_realism.json``, ``OUT/operator_realism.md``
+fall outside the real frames' range. A second table gives what each operator does to the paint: the
+mean drop of the visibility measured at the photo's paint mask (``cleanmap_train.data.copy_labels``)
+from the clear photo to its degraded copy, beside the same operator alone on synthetic scenes under its
+condition's lighting. Writes ``OUT/operator_realism.json``, ``OUT/operator_realism.md``
 and ``OUT/contact_sheet.png`` (clear photo, severities, real frames side by side) and prints the
 table. The numbers describe 3 real frames per condition from one city (Zurich): a coarse check
 of what an operator does to a whole image, not a fit.
@@ -85,6 +88,37 @@ def degrade_all(frames, severities, seed):
     return out
 
 
+def measured_drop(clear, degraded, severities, seed: int, n_scenes: int = 12) -> dict:
+    """Per degradation and severity: the measured visibility's drop on the clear photos with a paint
+    mask (``real``) and on ``n_scenes`` synthetic scenes (``synthetic``), as ``severity_effect`` tables."""
+    from cleanmap_train.data.copy_labels import measured_labels, severity_effect, synthetic_severity_effect
+
+    masked = [i for i, (_, f) in enumerate(clear) if f.lane_mask is not None]
+    photo = measured_labels((str(i), clear[i][1].image, clear[i][1].lane_mask) for i in masked)
+    rows = [(name, s, photo[str(i)], measured_labels([("c", degraded[name, s][i], clear[i][1].lane_mask)])["c"])
+            for name, *_ in DEGRADATIONS for s in severities for i in masked]
+    synthetic = synthetic_severity_effect({name: (op, options) for name, op, options, _ in DEGRADATIONS}, severities,
+                                          n_scenes=n_scenes, seed=seed)
+    return {"n_photos": len(masked), "n_scenes": n_scenes, "real": severity_effect(rows), "synthetic": synthetic}
+
+
+def measured_markdown(m: dict) -> list[str]:
+    sevs = sorted({s for by in m["real"].values() for s in by}, key=int)
+    lines = ["## What each operator does to the paint", "",
+             f"Mean drop of the visibility measured at the paint mask from the clear photo to its copy ({m['n_photos']} "
+             f"photos with a mask) / the same operator alone on {m['n_scenes']} synthetic scenes under its "
+             "condition's lighting; in brackets the share lowered by 2 points or more.", "",
+             "| degradation | " + " | ".join(f"severity {s}" for s in sevs) + " |", "|---|" + "---|" * len(sevs)]
+    for name, by in m["real"].items():
+        cells = []
+        for s in sevs:
+            r, y = by.get(s), m["synthetic"].get(name, {}).get(s)
+            cells.append(" / ".join("-" if c is None else f"{c['mean_drop']:.1f} ({100 * c['share_lowered']:.0f}%)"
+                                    for c in (r, y)))
+        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    return lines + [""]
+
+
 def build_report(clear, degraded, real, severities) -> dict:
     from cleanmap_train.evaluation.image_stats import STAT_KEYS, image_stats, summarise
 
@@ -151,6 +185,7 @@ def report_markdown(rep: dict) -> str:
         "",
         table_markdown(rep),
         "",
+        *(measured_markdown(rep["measured"]) if "measured" in rep else []),
     ])
 
 
@@ -193,12 +228,14 @@ def main(argv=None) -> int:
     real = real_frames(args.acdc)
     degraded = degrade_all(clear, args.severities, args.seed)
     rep = build_report(clear, degraded, real, args.severities)
+    rep["measured"] = measured_drop(clear, degraded, args.severities, args.seed)
     args.out.mkdir(parents=True, exist_ok=True)
     write_json(args.out / "operator_realism.json", rep)
     md = report_markdown(rep)
     write_text(args.out / "operator_realism.md", md)
     contact_sheet(clear, degraded, real, args.severities, args.out / "contact_sheet.png")
     print(table_markdown(rep))
+    print("\n".join(measured_markdown(rep["measured"])))
     print(f"wrote {args.out}/operator_realism.json, .md and contact_sheet.png")
     return 0
 

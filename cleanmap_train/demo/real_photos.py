@@ -406,8 +406,9 @@ def stage_real_photos(ctx: StageContext) -> dict:
                 f"({_pct(a['share_ordered'])}, {a['tied']} tied; target {_pct(ORDER_TARGET)})")
     summary = measured_summary(checks)
     for m, v in summary["pairs"].items():
+        srcc = summary["srcc"][m]
         ctx.say(f"{MEASURE_NAMES[m]}: measured pairs ordered {_pct(v['share_ordered'])} of {v['n_pairs']}, SRCC with "
-                f"the measured visibility {summary['srcc'][m]:.2f}; contrast kept within 1: "
+                f"the measured visibility {'-' if srcc is None else f'{srcc:.2f}'}; contrast kept within 1: "
                 f"{_pct(summary['counterfactual'][m]['contrast_kept'])}, paint removed lower: "
                 f"{_pct(summary['counterfactual'][m]['paint_removed'])}")
     return {"n_photos": len(photos), "n_highway": len(photos), "n_degraded": len(copies), "data": data,

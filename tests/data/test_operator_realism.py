@@ -96,4 +96,9 @@ def test_operator_realism_harness(tmp_path, capsys):
     assert (out / "contact_sheet.png").stat().st_size > 10_000
     assert "| snow | 6 |" in (out / "operator_realism.md").read_text()
     assert "| glare | 6 |" in capsys.readouterr().out
+    # what each operator does to the paint: one cracks photo with a mask (the highway photo has none)
+    m = rep["measured"]
+    assert m["n_photos"] == 1 and set(m["real"]) == set(rows) and m["real"]["fog"]["6"]["n"] == 1
+    assert m["real"]["fog"]["6"]["mean_drop"] >= 2 and m["synthetic"]["fog"]["6"]["n"] == m["n_scenes"]
+    assert "## What each operator does to the paint" in (out / "operator_realism.md").read_text()
     assert script["main"](["--out", str(out), "--severities", "0"]) == 2
