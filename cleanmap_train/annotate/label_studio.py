@@ -54,10 +54,12 @@ def _detail(body: bytes) -> str:
     except JsonError:
         return quoted(" ".join(text.split()), 200)
     if isinstance(value, dict):
-        for key in ("detail", "validation_errors", "message"):
-            if value.get(key):
-                value = value[key]
-                break
+        errors = value.get("validation_errors")
+        if isinstance(errors, dict):  # {"field": ["message", ...]}: the messages, field named
+            value = "; ".join(" ".join(map(str, v)) if k == "non_field_errors" else f"{k}: {' '.join(map(str, v))}"
+                              for k, v in errors.items() if isinstance(v, list)) or errors
+        else:
+            value = value.get("detail") or value.get("message") or value
     return quoted(value if isinstance(value, str) else json.dumps(value, sort_keys=True), 300)
 
 

@@ -24,6 +24,7 @@ class FakeLabelStudio:
         self.accesses = 0
         self.expired: set[str] = set()  # access tokens answered 401, as an expired one is
         self.broken: str | None = None  # a path answered with an HTML page instead of JSON
+        self.document_root: str | None = None  # LABEL_STUDIO_LOCAL_FILES_DOCUMENT_ROOT: storages only inside it
         self.lock = threading.Lock()
         fake = self
 
@@ -136,6 +137,10 @@ class FakeLabelStudio:
         if path == "/api/storages/localfiles":
             if method == "GET":
                 return 200, [s for s in self.storages if s["project"] == int(query["project"])]
+            if self.document_root and not body["path"].startswith(self.document_root + "/"):
+                return 400, {"status_code": 400, "detail": "Validation error", "validation_errors": {"non_field_errors": [
+                    f'Absolute local path "{body["path"]}" must be a subdirectory of LOCAL_FILES_DOCUMENT_ROOT='
+                    f'"{self.document_root}" by security reasons.']}}
             storage = dict(body, id=len(self.storages) + 1, type="localfiles")
             self.storages.append(storage)
             return 201, storage

@@ -115,7 +115,7 @@ def test_an_expired_access_token_is_exchanged_again(files, capsys):
         assert fake.accesses == 2 and fake.requests[-1][2] == "Bearer access-2"
 
 
-@pytest.mark.parametrize("case", ["bad token", "unreachable", "not json", "other config", "no url"])
+@pytest.mark.parametrize("case", ["bad token", "unreachable", "not json", "other config", "no url", "storage"])
 def test_failures_are_one_line(files, capsys, monkeypatch, case):
     with FakeLabelStudio() as fake:
         argv = args(fake, files, token="eyJx.eyJy.bad" if case == "bad token" else PAT)
@@ -128,6 +128,8 @@ def test_failures_are_one_line(files, capsys, monkeypatch, case):
             fake.broken = "/api/projects"
         if case == "other config":
             fake.add_project("fleet ratings", labeling_config("night"))
+        if case == "storage":
+            fake.document_root = "/srv/label-studio"
         if case == "no url":
             monkeypatch.delenv("LABEL_STUDIO_URL", raising=False)
             del argv[argv.index("--url"):argv.index("--url") + 2]
@@ -139,8 +141,13 @@ def test_failures_are_one_line(files, capsys, monkeypatch, case):
                 "not json": f"GET {fake.url}/api/projects?page=1&page_size=100&title=fleet+ratings: 502 Bad Gateway "
                             "(<html><body>Bad Gateway</body></html>)",
                 "other config": f"project 'fleet ratings' (id 1) on {fake.url} has another labeling config",
-                "no url": "--url: give Label Studio's address or set LABEL_STUDIO_URL"}[case] in err
-        if case != "bad token":
+                "no url": "--url: give Label Studio's address or set LABEL_STUDIO_URL",
+                "storage": f"POST {fake.url}/api/storages/localfiles: 400 Bad Request (Absolute local path "
+                           f'"{files[2].resolve()}" must be a subdirectory of LOCAL_FILES_DOCUMENT_ROOT='
+                           '"/srv/label-studio" by security reasons.)'}[case] in err
+        if case == "storage":  # the project made is kept: a push with a storage path inside the root finishes it
+            assert fake.tasks[1] == [] and fake.storages == []
+        elif case != "bad token":
             assert all(m == "GET" or p == "/api/token/refresh" for m, p in fake.calls())
 
 
