@@ -185,24 +185,33 @@ def degrade_photos(pairs: Sequence[PhotoPair], n_per_image: int, seed: int,
     generators are the streams ``(seed, "real_photo_copy", index, part)``, so the same seed gives
     the same bytes. Every copy's ``source`` is ``"degraded:<photo file name>"`` (:func:`source_photo`).
     """
+    return degrade_frames([(pair.image.name, load_photo(pair, image_size)) for pair in pairs], n_per_image, seed,
+                          conditions, mix)
+
+
+def degrade_frames(frames: Sequence[tuple[str, Frame]], n_per_image: int, seed: int,
+                   conditions: Sequence[str] | None = None, mix: str = DEFAULT_MIX) -> datasets.Dataset:
+    """:func:`degrade_photos` for photos already loaded: ``(file name, Frame with its paint mask)``
+    pairs, the name giving each copy's id (its stem) and ``source``."""
     if isinstance(n_per_image, bool) or not isinstance(n_per_image, int) or n_per_image < 1:
         raise ValueError(f"n_per_image must be a positive integer, got {n_per_image!r}")
     m = check_mix(mix)
     cycle = condition_cycle(check_conditions(conditions), m)
     seed = check_seed(seed)
     rows = []
-    for j, pair in enumerate(pairs):
-        base = load_photo(pair, image_size)
+    for j, (name, base) in enumerate(frames):
+        if base.lane_mask is None or not base.lane_mask.any():
+            raise PhotoError(f"{name}: no paint mask: a copy's visibility is measured at the paint")
         for k in range(n_per_image):
             index = j * n_per_image + k
             plan = sample_plan(cycle[index % len(cycle)], image_rng(seed, index, 1, COPY_STREAM), m)
             frame, labels = apply_plan(relight(base, plan.lighting), plan, seed, index, COPY_STREAM)
             row = empty_row()
             row.update(labels)
-            row.update(id=f"{pair.image.stem}-s{seed}-{k:03d}", image={"bytes": encode_png(frame.image), "path": None},
+            row.update(id=f"{Path(name).stem}-s{seed}-{k:03d}", image={"bytes": encode_png(frame.image), "path": None},
                        description=describe_conditions("A road photo", plan.condition, labels,
                                                        illumination_mode=frame.info.get("illumination_mode")),
-                       condition=plan.condition, source=f"{DEGRADED_SOURCE_PREFIX}{pair.image.name}")
+                       condition=plan.condition, source=f"{DEGRADED_SOURCE_PREFIX}{name}")
             rows.append(row)
     return rows_to_dataset(rows)
 

@@ -167,3 +167,17 @@ def test_bad_road_masks_name_the_file(tmp_path):
     with pytest.raises(PhotoError, match="plain.png: no lane paint found inside or along the road region"):
         load_photo(PhotoPair(plain, pair.mask, "road"))
     assert MIN_PAINT_PIXELS == 20
+
+
+def test_degrade_frames_is_degrade_photos_for_loaded_photos():
+    from cleanmap_train.data.frame import Frame
+    from cleanmap_train.data.photos import degrade_frames
+
+    pair = cracks_pair()
+    a = degrade_photos([pair], 2, seed=3, image_size=64)
+    b = degrade_frames([(pair.image.name, load_photo(pair, 64))], 2, seed=3)
+    assert a["id"] == b["id"] and a["source"] == b["source"] and a["visibility"] == b["visibility"]
+    assert [im.tobytes() for im in a["image"]] == [im.tobytes() for im in b["image"]]
+    bare = Frame(image=np.zeros((16, 16, 3), np.uint8))
+    with pytest.raises(PhotoError, match="^x.png: no paint mask"):
+        degrade_frames([("x.png", bare)], 1, seed=0)
