@@ -17,7 +17,7 @@ import requests
 
 #: Where ``make test-annotate`` installs Label Studio (its own virtualenv).
 DEFAULT_EXECUTABLE = Path(__file__).resolve().parents[2] / ".venv-label-studio" / "bin" / "label-studio"
-START_TIMEOUT_S = 300
+START_TIMEOUT_S = 600  # 97 s alone on 2 cores, 194 s beside other jobs
 
 
 def executable() -> Path | None:
