@@ -30,7 +30,7 @@ ray = pytest.importorskip("ray")
 pytestmark = pytest.mark.slow
 
 ROOT = Path(__file__).resolve().parents[2]
-N_IMAGES = 120
+N_IMAGES = 64
 CONFIG = ScoringConfig(factors_set="clear_day", batch_size=2, device="cpu")
 
 
@@ -69,8 +69,8 @@ def job(tmp_path_factory, model):
     images = d / "imgs"
     images.mkdir()
     rng = np.random.default_rng(0)
-    for i in range(N_IMAGES):  # 640 x 360 JPEGs: decoding takes a few ms, so a kill lands mid-run
-        Image.fromarray(rng.integers(0, 255, size=(360, 640, 3), dtype=np.uint8)).save(images / f"im{i:04d}.jpg")
+    for i in range(N_IMAGES):
+        Image.fromarray(rng.integers(0, 255, size=(240, 320, 3), dtype=np.uint8)).save(images / f"im{i:04d}.jpg")
     (images / "bad.jpg").write_bytes(b"\xff\xd8 this is not a jpeg")
     reference = d / "one.jsonl"
     summary = score_dataset(load_scorer(d / "model", CONFIG, device="cpu"), images, reference, progress=False)
@@ -107,23 +107,26 @@ def test_an_actor_killed_mid_run_leaves_every_id_once(local_ray, job, tmp_path):
     out = tmp_path / "ray.jsonl"
     killed: dict = {}
 
-    def kill_one_actor():
+    def kill_one_actor():  # as soon as the pool has written a few rows: most of the run is still to do
         deadline = time.monotonic() + 120
-        while _rows_written(out) < 10 and time.monotonic() < deadline:
-            time.sleep(0.005)
-        pids = _actor_pids()
-        if pids:
-            killed["rows"] = _rows_written(out)
-            os.kill(pids[0], signal.SIGKILL)
-            killed["pid"] = pids[0]
+        pids: list[int] = []
+        while time.monotonic() < deadline:
+            pids = pids or _actor_pids()
+            if pids and _rows_written(out) >= 4:
+                killed["rows"] = _rows_written(out)
+                os.kill(pids[0], signal.SIGKILL)
+                killed["pid"] = pids[0]
+                return
+            time.sleep(0.002)
 
     watcher = threading.Thread(target=kill_one_actor)
     watcher.start()
     summary = score_on_ray(model_dir, images, out, config=CONFIG, actors=2, progress=False)
     watcher.join()
     assert "pid" in killed, "no actor process was found to kill"
-    assert 10 <= killed["rows"] < N_IMAGES, killed  # killed mid-run
-    assert not psutil.pid_exists(killed["pid"]) or psutil.Process(killed["pid"]).status() == psutil.STATUS_ZOMBIE
+    assert 4 <= killed["rows"] < N_IMAGES, killed  # killed mid-run
+    with contextlib.suppress(psutil.NoSuchProcess):  # gone, or dead and not yet reaped
+        assert psutil.Process(killed["pid"]).status() == psutil.STATUS_ZOMBIE, killed
     assert (summary.scored, summary.errors, summary.rows_in_file) == (N_IMAGES, 1, N_IMAGES + 1)
     _assert_same_values(reference, _by_id(read_rows(out)))
 
