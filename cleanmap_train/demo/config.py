@@ -32,6 +32,7 @@ class DataSettings:
     real_per_photo: int = 4              # degraded copies of each real training photo (237 photos: 948 copies; 0: none)
     real_seed: int = 0                   # seed of those copies' degradations
     real_mix: str = "natural"            # their mix: one condition and few extras, so clean and mild copies are common
+    real_paint_removed: bool = False     # also each training photo with its paint inpainted (visibility measured: 0)
     image_size: int | None = None        # None: the recipe architecture's input size (vision.image_size)
     num_proc: int = 2                    # worker processes that render (same bytes as one process)
 

@@ -96,9 +96,10 @@ def real_training_rows(ctx: StageContext, size: int) -> datasets.Dataset | None:
     The photos' own lane wear and vehicles are not annotated (an undegraded photo is taken as
     free of the degradations the operators add), so their ``occlusion`` and ``degradation``
     labels are nulled: those prompts learn from synthetic images only, every other prompt
-    (visibility and lane clarity above all) from both.
+    (visibility and lane clarity above all) from both. ``data.real_paint_removed`` adds each
+    photo with its paint inpainted (:func:`~cleanmap_train.data.photos.paint_removed_copies`).
     """
-    from ..data.photos import degrade_photos
+    from ..data.photos import degrade_photos, paint_removed_copies
     from ..data.real_split import training_photo_pairs
 
     d = ctx.config.data
@@ -106,7 +107,10 @@ def real_training_rows(ctx: StageContext, size: int) -> datasets.Dataset | None:
         return None
     pairs = training_photo_pairs(resolve_path(ctx.config.real.root))
     ds = degrade_photos(pairs, d.real_per_photo, d.real_seed, image_size=size, mix=d.real_mix)
-    return ds.map(lambda row: {k: None for k in REAL_UNANNOTATED}, desc=None)
+    ds = ds.map(lambda row: {k: None for k in REAL_UNANNOTATED}, desc=None)
+    if d.real_paint_removed:  # the counterfactual copies: the wear is known (all of it), the vehicles are not
+        ds = datasets.concatenate_datasets([ds, paint_removed_copies(pairs, size).cast(ds.features)])
+    return ds
 
 
 #: Labels a real photo has without annotation: its own wear and vehicles are unknown.
