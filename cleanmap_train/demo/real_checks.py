@@ -216,7 +216,7 @@ def counterfactual_markdown(section: Mapping, measure_names: Mapping[str, str]) 
              f"Each photo edited so that its paint keeps its contrast (the score should stay within {t['tolerance']:g}; "
              f"target {_pct(t['contrast_kept_within'])} of photos for S_L) or loses its paint (the score should "
              f"fall; target {_pct(t['paint_removed_lower'])}). Cells: share within {t['tolerance']:g} / share lower, "
-             "mean change; `measured` is the visibility measured at the paint mask.", "",
+             "mean change; `measured` is the visibility measured at the paint mask (the photos with one).", "",
              "| edit | photos | " + " | ".join(measure_names.get(m, m) for m in measures) + " |",
              "|---|---|" + "---|" * len(measures)]
     for e in edits:
