@@ -14,7 +14,7 @@ recipe parses it; kept free of heavy imports, so reading a recipe loads no model
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Literal
 
 from ..factors import FACTOR_SETS, resolve_factor_set
@@ -41,6 +41,9 @@ class DistillSection:
         teacher_batch_size: images per teacher forward while the cache is filled (default: the
             teacher's scoring config).
         teacher_dtype: dtype the teacher is run in while caching (``auto``: its own).
+        extra_data: saved datasets of unlabeled images (``id``, ``image``) scored by the teacher and
+            added to the training images for the distillation terms (no cross-entropy): synthetic
+            images of other seeds, degraded copies of training-side photos. Never held-out images.
     """
 
     teacher: str | None = None
@@ -51,6 +54,7 @@ class DistillSection:
     factors_set: str | list[str] | None = None
     teacher_batch_size: int | None = None
     teacher_dtype: Literal["auto", "float32", "bfloat16", "float16"] = "auto"
+    extra_data: list[str] = field(default_factory=list)
 
     def __post_init__(self):
         if not self.teacher:

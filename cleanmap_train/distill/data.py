@@ -43,7 +43,9 @@ def label_arrays(dataset: datasets.Dataset, factor_keys: tuple[str, ...], tasks:
 
 
 class DistillDataset(torch.utils.data.Dataset):
-    """Map-style dataset: row -> dict(pixel_values, teacher_probs, teacher_c_l, labels, clarity_labels).
+    """Map-style dataset: row -> dict(pixel_values, teacher_probs, teacher_c_l, labels, clarity_labels);
+    with ``tokens`` (a frozen tower's cached tokens of these rows), ``vision_tokens`` instead of
+    ``pixel_values``: no image is decoded per step.
 
     Args:
         dataset: the split (``id``, ``image`` and label columns).
@@ -52,10 +54,12 @@ class DistillDataset(torch.utils.data.Dataset):
         image_transform: the student's transform (PIL -> (3, S, S)).
         tasks: recipe tasks whose labels enter the cross-entropy.
         source: how errors name the split.
+        tokens: (rows, N, C) tower tokens (float16 from the feature cache) or None.
     """
 
     def __init__(self, dataset: datasets.Dataset, targets: TeacherTargets, factor_keys: tuple[str, ...],
-                 image_transform, tasks: tuple[str, ...], source: str, *, allow_absolute: bool = False):
+                 image_transform, tasks: tuple[str, ...], source: str, *, allow_absolute: bool = False,
+                 tokens: torch.Tensor | None = None):
         ids = tuple(str(v) for v in dataset.select_columns(["id"])["id"])
         if ids != targets.ids:
             raise ValueError(f"{source}: teacher targets are for other rows ({len(targets.ids)} ids vs {len(ids)})")
@@ -71,6 +75,9 @@ class DistillDataset(torch.utils.data.Dataset):
         self.labels, self.clarity = label_arrays(dataset, targets.factor_keys, tasks, source)
         self.teacher_probs = torch.as_tensor(targets.distributions, dtype=torch.float32)
         self.teacher_c_l = torch.as_tensor(targets.c_l, dtype=torch.float32)
+        if tokens is not None and tokens.shape[0] != len(ids):
+            raise ValueError(f"{source}: {tokens.shape[0]} rows of tower tokens for {len(ids)} rows")
+        self.tokens = tokens
 
     def __len__(self) -> int:
         return len(self.ids)
@@ -79,8 +86,10 @@ class DistillDataset(torch.utils.data.Dataset):
         return self.images.load(k, f"{self.source} row {k} (id {self.ids[k]!r})")
 
     def __getitem__(self, k: int) -> dict[str, torch.Tensor]:
+        inputs = ({"pixel_values": self.image_transform(self.image(k))} if self.tokens is None
+                  else {"vision_tokens": self.tokens[k].float()})
         return {
-            "pixel_values": self.image_transform(self.image(k)),
+            **inputs,
             "teacher_probs": self.teacher_probs[k],
             "teacher_c_l": self.teacher_c_l[k],
             "labels": torch.as_tensor(self.labels[k]),

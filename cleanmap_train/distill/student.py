@@ -3,12 +3,17 @@
 Why vision-only: the teacher reads P(S_f = i) from an LLM's logits after each of the 11 prompts
 (docs/method.md, "Answer scoring from logits"), so every image costs a tower pass, a prefix pass
 and a packed pass over all prompts, and needs a tokenizer. What a deployed scorer must output is only those 11-way
-distributions and C_L; a student that predicts them directly from pooled image features needs no
+distributions and C_L; a student that predicts them directly from image features needs no
 tokenizer or LLM, is many times smaller and faster, and its rows go through the same confidence
 math (:func:`cleanmap_train.scoring.rows.score_rows`), so GCS/DPCS keep the paper's definition.
 That is what on-vehicle and fleet-scale scoring need.
 
-Shapes: ``pixel_values`` (B, 3, S, S) -> pooled features (B, C) -> ``score_logits`` (B, F, 11)
+Two kinds (``tower``): a student with its own tower (trained end to end from ImageNet weights, or
+random), and one on the teacher's frozen tower (``tower: teacher``): the same layers and weights,
+read at the same token grid, so only the head (:mod:`.heads`) learns what the teacher's LLM reads
+from those tokens; its training reads the tokens from the feature cache (docs/deployment.md).
+
+Shapes: ``pixel_values`` (B, 3, S, S) -> pooled features (B, C) or tokens (B, N, C) -> ``score_logits`` (B, F, 11)
 in the *stored* orientation of each factor (index i = logit of value i; degradation as a
 severity, as the dataset columns and the scorer rows store it) and ``clear_logit`` (B,), the
 student's logit of "clear", C_L = sigmoid(clear_logit).
@@ -31,9 +36,10 @@ from torch import nn
 
 from ..atomic import atomic_path, write_json
 from ..config import from_dict, read_json
-from ..factors import NUM_ANSWERS, PROMPT_ORDER, VISIBILITY_KEY, resolve_factor_set
+from ..factors import PROMPT_ORDER, VISIBILITY_KEY, resolve_factor_set
 from ..model.configs import VisionConfig, architecture_names, read_architecture
-from ..model.vision import ImageTransform, create_tower, weights_provenance
+from ..model.vision import ImageTransform, create_tower, tower_tokens, weights_provenance
+from .heads import PooledHead, TokenMLPHead, TokenTransformerHead
 
 STUDENT_MODEL_TYPE = "cleanmap_student"
 CONFIG_NAME = "config.json"
@@ -43,19 +49,39 @@ CONFIG_DIR = Path(__file__).with_name("configs")
 
 @dataclass
 class HeadConfig:
-    """The heads on the pooled tower features.
+    """The heads on the tower's features (:mod:`.heads`).
 
     Attributes:
-        hidden: width of one shared hidden layer (GELU) before the heads; 0 = linear heads.
-        dropout: dropout on the pooled features while training.
+        input: ``pooled`` (the globally pooled features) or ``tokens`` (the token grid at
+            ``vision.feature_index`` / ``vision.token_grid``, where the teacher's scorer reads it).
+        hidden: width of one shared hidden layer (GELU) before the heads; 0 = linear heads
+            (``pooled``, and ``tokens`` with ``layers: 0``, where the grid is flattened first).
+        layers: with ``input: tokens``, transformer encoder layers over the tokens (0: the
+            flattened-grid MLP).
+        width: the transformer's width (``layers >= 1``).
+        heads: its attention heads (``width`` must divide by it).
+        norm: with ``input: tokens`` and ``layers: 0``, a LayerNorm over each token's channels first
+            (the tower's tokens come at whatever scale its last layer gives).
+        dropout: dropout on the features (and in the transformer) while training.
     """
 
+    input: Literal["pooled", "tokens"] = "pooled"
     hidden: int = 0
+    layers: int = 0
+    width: int = 128
+    heads: int = 4
+    norm: bool = False
     dropout: float = 0.0
 
     def __post_init__(self):
         if self.hidden < 0:
             raise ValueError(f"head.hidden must be >= 0, got {self.hidden}")
+        if self.layers < 0:
+            raise ValueError(f"head.layers must be >= 0, got {self.layers}")
+        if self.layers and self.input != "tokens":
+            raise ValueError("head.layers needs head.input: tokens (a transformer over the token grid)")
+        if self.width < 1 or self.heads < 1 or self.width % self.heads:
+            raise ValueError(f"head.width ({self.width}) must be a positive multiple of head.heads ({self.heads})")
         if not 0.0 <= self.dropout < 1.0:
             raise ValueError(f"head.dropout must be in [0, 1), got {self.dropout}")
 
@@ -67,7 +93,11 @@ class StudentConfig:
     Attributes:
         name: architecture name.
         vision: the timm tower, its input size and crop mode (the MLLM's :class:`VisionConfig`;
-            ``merge_tokens`` is unused: the student pools). ``frozen: false`` trains the tower.
+            ``merge_tokens`` is unused). ``frozen: false`` trains the tower. Null with
+            ``tower: teacher``: the distillation run fills in the teacher's.
+        tower: ``own`` (the tower ``vision`` names, from its own start) or ``teacher`` (the teacher's
+            frozen tower: its vision config and its weights, copied from the teacher's directory and
+            checked equal tensor by tensor, :mod:`.teacher_tower`); a ``teacher`` tower is frozen.
         factors: the factors with an 11-way head (a set name or keys; must include
             ``visibility``). A distillation run sets it to the factors the teacher scores.
         head: the heads.
@@ -75,7 +105,8 @@ class StudentConfig:
     """
 
     name: str
-    vision: VisionConfig
+    vision: VisionConfig | None = None
+    tower: Literal["own", "teacher"] = "own"
     factors: str | tuple[str, ...] = "all"
     head: HeadConfig = field(default_factory=HeadConfig)
     description: str = ""
@@ -85,6 +116,10 @@ class StudentConfig:
         keys = resolve_factor_set(self.factors)
         if VISIBILITY_KEY not in keys:
             raise ValueError(f"factors {self.factors!r} must include {VISIBILITY_KEY!r} (S_L)")
+        if self.tower == "own" and self.vision is None:
+            raise ValueError("a student with its own tower needs a vision section")
+        if self.tower == "teacher" and self.vision is not None and not self.vision.frozen:
+            raise ValueError("tower: teacher is the teacher's frozen tower; vision.frozen must be true")
 
     @property
     def factor_keys(self) -> tuple[str, ...]:
@@ -125,54 +160,72 @@ class StudentOutput:
 
 
 class CleanMapStudent(nn.Module):
-    """Vision-only scorer: timm tower -> pooled features -> per-factor 11-way logits + "clear" logit.
+    """Vision-only scorer: timm tower -> pooled features or token grid -> head (:mod:`.heads`) ->
+    per-factor 11-way logits + "clear" logit.
 
     Attributes:
         config: the :class:`StudentConfig`; ``factor_keys``: head order.
-        vision_tower: the timm model (``num_classes=0``: its forward returns pooled features).
+        vision_tower: the timm model (``num_classes=0``).
+        head: the :mod:`.heads` module.
         image_transform: PIL image (any size/mode) -> (3, S, S), the tower's timm data config.
     """
 
     def __init__(self, config: StudentConfig, vision_tower: nn.Module, init: str = "random"):
         super().__init__()
+        if config.vision is None:
+            raise ValueError(f"student {config.name!r}: no vision config (tower: teacher is filled in by "
+                             "a distillation run from the teacher's directory)")
         self.config = config
         self.init = init
         self.factor_keys = config.factor_keys
         self.vision_tower = vision_tower
-        width = self._feature_width(vision_tower, config.vision.image_size)
-        hidden = config.head.hidden
-        self.dropout = nn.Dropout(config.head.dropout)
-        self.hidden = (nn.Sequential(nn.Linear(width, hidden), nn.GELU()) if hidden else nn.Identity())
-        head_in = hidden or width
-        self.score_head = nn.Linear(head_in, len(self.factor_keys) * NUM_ANSWERS)
-        self.lane_clarity_head = nn.Linear(head_in, 1)
+        self.head = self._build_head(config, vision_tower)
         self.image_transform = ImageTransform(vision_tower, config.vision)
         self.vision_tower.requires_grad_(not config.vision.frozen)
+        if config.vision.frozen:
+            self.vision_tower.eval()  # a frozen tower keeps its batch-norm statistics (see train())
+        #: ``tower: teacher``: the teacher directory, its fingerprint and the tower's (:mod:`.teacher_tower`)
+        self.tower_source: dict | None = None
 
-    @staticmethod
-    def _feature_width(tower: nn.Module, size: int) -> int:
+    @property
+    def reads_tokens(self) -> bool:
+        """True when the head reads the token grid (which a frozen tower's feature cache can hold)."""
+        return self.config.head.input == "tokens"
+
+    def _build_head(self, config: StudentConfig, tower: nn.Module) -> nn.Module:
+        h, f = config.head, len(config.factor_keys)
         p = next(tower.parameters())
         was_training = tower.training
         tower.eval()
         with torch.no_grad():
-            feats = tower(torch.zeros(1, 3, size, size, dtype=p.dtype, device=p.device))
+            x = torch.zeros(1, 3, config.vision.image_size, config.vision.image_size, dtype=p.dtype, device=p.device)
+            feats = tower_tokens(tower, x, config.vision) if h.input == "tokens" else tower(x)
         tower.train(was_training)
-        if feats.ndim != 2:
-            raise ValueError(f"student tower {type(tower).__name__} returned features of shape "
-                             f"{tuple(feats.shape)}; expected pooled (B, C) (timm num_classes=0)")
-        return feats.shape[1]
+        if h.input == "pooled":
+            if feats.ndim != 2:
+                raise ValueError(f"student tower {type(tower).__name__} returned features of shape "
+                                 f"{tuple(feats.shape)}; expected pooled (B, C) (timm num_classes=0)")
+            return PooledHead(feats.shape[1], f, h.hidden, h.dropout)
+        n, c = feats.shape[1:]
+        if h.layers == 0:
+            return TokenMLPHead(n, c, f, h.hidden, h.dropout, norm=h.norm)
+        return TokenTransformerHead(n, c, f, width=h.width, layers=h.layers, heads=h.heads, dropout=h.dropout)
 
     @classmethod
     def from_config(cls, config: StudentConfig, init: str = "random") -> CleanMapStudent:
         """``init="random"``: random tower; ``"pretrained"``: strict load of ``vision.pretrained_path`` or of
-        the file the installed ``vision.pretrained_package`` ships (converted from ``vision.weights_format``)."""
+        the file the installed ``vision.pretrained_package`` ships (converted from ``vision.weights_format``).
+        A ``tower: teacher`` student is built by :func:`.teacher_tower.student_on_teacher_tower`."""
         if init not in ("random", "pretrained"):
             raise ValueError(f"init must be 'random' or 'pretrained', got {init!r}")
+        if config.tower == "teacher":
+            raise ValueError(f"student {config.name!r} has tower: teacher; build it with "
+                             "cleanmap_train.distill.teacher_tower.student_on_teacher_tower")
         return cls(config, create_tower(config.vision, pretrained=init == "pretrained"), init)
 
     @property
     def device(self) -> torch.device:
-        return self.score_head.weight.device
+        return self.head.score_head.weight.device
 
     def train(self, mode: bool = True):
         super().train(mode)
@@ -180,13 +233,23 @@ class CleanMapStudent(nn.Module):
             self.vision_tower.eval()  # a frozen tower keeps its batch-norm statistics
         return self
 
-    def forward(self, pixel_values: torch.Tensor) -> StudentOutput:
-        """(B, 3, S, S) -> :class:`StudentOutput` (``score_logits`` (B, F, 11), ``clear_logit`` (B,))."""
+    def features(self, pixel_values: torch.Tensor) -> torch.Tensor:
+        """(B, 3, S, S) -> what the head reads: pooled (B, C) or tokens (B, N, C)."""
         p = next(self.vision_tower.parameters())
-        feats = self.vision_tower(pixel_values.to(device=p.device, dtype=p.dtype))  # (B, C)
-        h = self.hidden(self.dropout(feats.to(self.score_head.weight.dtype)))
-        logits = self.score_head(h).view(-1, len(self.factor_keys), NUM_ANSWERS)  # (B, F, 11)
-        return StudentOutput(logits, self.lane_clarity_head(h).squeeze(-1))
+        x = pixel_values.to(device=p.device, dtype=p.dtype)
+        return tower_tokens(self.vision_tower, x, self.config.vision) if self.reads_tokens else self.vision_tower(x)
+
+    def forward(self, pixel_values: torch.Tensor | None = None,
+                vision_tokens: torch.Tensor | None = None) -> StudentOutput:
+        """(B, 3, S, S) images, or (B, N, C) tower tokens from a feature cache (a token-reading
+        student over a frozen tower) -> :class:`StudentOutput` (``score_logits`` (B, F, 11), ``clear_logit`` (B,))."""
+        if (pixel_values is None) == (vision_tokens is None):
+            raise ValueError("give exactly one of pixel_values and vision_tokens")
+        if vision_tokens is not None and not self.reads_tokens:
+            raise ValueError("vision_tokens given to a student whose head reads pooled features")
+        feats = self.features(pixel_values) if vision_tokens is None else vision_tokens.to(self.device)
+        logits, clear = self.head(feats)
+        return StudentOutput(logits, clear)
 
     def pixel_values(self, images: list) -> torch.Tensor:
         """PIL images -> (B, 3, S, S) on the model's device."""
@@ -209,6 +272,8 @@ class CleanMapStudent(nn.Module):
         data["weights"] = {"model": WEIGHTS_NAME, "init": self.init}
         if self.init == "pretrained" and self.config.vision.pretrained_package:
             data["weights"]["tower_start"] = weights_provenance(self.config.vision)  # package, version, licence
+        if self.tower_source:
+            data["weights"]["tower_source"] = self.tower_source  # the teacher whose tower this is
         if provenance:
             data["distillation"] = provenance
         write_json(d / CONFIG_NAME, data)
@@ -232,6 +297,8 @@ class CleanMapStudent(nn.Module):
         if not isinstance(weights, dict) or not weights.get("model"):
             raise ValueError(f"{path}: no 'weights' section; was it written by CleanMapStudent.save_pretrained?")
         cfg = from_dict(StudentConfig, data, source=str(path))
+        if cfg.vision is None:
+            raise ValueError(f"{path}: no vision section; was it written by CleanMapStudent.save_pretrained?")
         model = cls(cfg, create_tower(cfg.vision, pretrained=False), weights.get("init", "random"))
         wpath = d / weights["model"]
         if not wpath.is_file():
@@ -240,14 +307,26 @@ class CleanMapStudent(nn.Module):
             state = load_file(str(wpath))
         except Exception as e:  # corrupt or truncated file
             raise ValueError(f"{wpath}: cannot read safetensors: {e}") from None
+        state = _current_keys(state)
         try:
             model.load_state_dict(state, strict=True)
         except RuntimeError as e:
             raise ValueError(f"{wpath}: weights do not match the student architecture: {e}") from None
+        model.tower_source = weights.get("tower_source")
         model.requires_grad_(trainable)
         if trainable:
             model.vision_tower.requires_grad_(not cfg.vision.frozen)
         return model.train(trainable)
+
+
+#: The heads' parameters sat directly on the student before the heads became a module of their own.
+_OLD_HEAD_PREFIXES = ("hidden.", "score_head.", "lane_clarity_head.")
+
+
+def _current_keys(state: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    """A saved state dict in the current key layout (``head.`` prefixed heads; older directories
+    held ``score_head.*`` at the top level)."""
+    return {(f"head.{k}" if k.startswith(_OLD_HEAD_PREFIXES) else k): v for k, v in state.items()}
 
 
 def count_parameters(module: nn.Module) -> int:

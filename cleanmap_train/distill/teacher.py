@@ -183,7 +183,8 @@ class TeacherCache:
 
     # ------------------------------------------------------------------ main entry
     def targets(self, dataset, *, key: str | None = None, source: str = "dataset",
-                progress: bool = False, allow_absolute: bool = False) -> tuple[TeacherTargets, CacheStats]:
+                progress: bool = False, allow_absolute: bool = False,
+                tokens: torch.Tensor | None = None) -> tuple[TeacherTargets, CacheStats]:
         """The teacher's distributions for every row of ``dataset`` (computing only uncached ids).
 
         Args:
@@ -193,6 +194,10 @@ class TeacherCache:
             progress: show a progress bar while the teacher runs.
             allow_absolute: rows may name images by absolute path (the saved-dataset path rule,
                 :class:`~cleanmap_train.data.images.DatasetImages`).
+            tokens: (rows, N, C) the teacher's own tower tokens of these rows (a feature cache's, in
+                float16): the teacher then runs from them (``Scorer.score_tokens``) instead of the
+                images, skipping its tower (its half of the cost on the CPU recipe; float16 tokens
+                move an answer probability by about 1e-4, docs/deployment.md).
         """
         for column in ("id", "image"):
             if column not in dataset.column_names:
@@ -210,22 +215,28 @@ class TeacherCache:
         if todo:
             self._write_info()
             self._compute(DatasetImages(dataset, source, allow_absolute=allow_absolute), ids, todo, directory, key,
-                          source, found, progress)
+                          source, found, progress, tokens)
         dist = np.stack([found[r][0] for r in ids]) if ids else np.zeros((0, len(self.factor_keys), NUM_ANSWERS))
         c_l = np.array([found[r][1] for r in ids], np.float64)
         stats = CacheStats(len(ids) - len(todo), len(todo), self.teacher_loaded, str(directory))
         return TeacherTargets(tuple(ids), self.factor_keys, dist, c_l), stats
 
-    def _compute(self, images: DatasetImages, ids, todo, directory, key, source, found, progress) -> None:
+    def _compute(self, images: DatasetImages, ids, todo, directory, key, source, found, progress,
+                 tokens: torch.Tensor | None = None) -> None:
         scorer = self.scorer()
+        if tokens is not None and not hasattr(scorer, "score_tokens"):
+            raise ValueError(f"teacher {self.teacher_dir}: its scorer cannot run from tower tokens")
         bar = tqdm(total=len(todo), desc="teacher", unit="img", disable=not progress)
         for start in range(0, len(todo), PART_SIZE):
             part = todo[start:start + PART_SIZE]
             rows = []
             for b in range(0, len(part), self.config.batch_size):
                 chunk = part[b:b + self.config.batch_size]
-                rows.extend(scorer.score_images([images.load(i, f"{source} row {i} (id {ids[i]!r})")
-                                                 for i in chunk]))
+                if tokens is not None:
+                    rows.extend(scorer.score_tokens(tokens[chunk].float()))
+                else:
+                    rows.extend(scorer.score_images([images.load(i, f"{source} row {i} (id {ids[i]!r})")
+                                                     for i in chunk]))
                 bar.update(len(chunk))
             dist = np.array([[r["distributions"][k] for k in self.factor_keys] for r in rows], np.float64)
             c_l = np.array([r["c_l"] for r in rows], np.float64)

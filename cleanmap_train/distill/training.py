@@ -37,6 +37,7 @@ from .losses import NO_LABEL, clarity_kd_kl, distillation_loss, kd_kl
 from .stored import rows_from_stored
 from .student import CleanMapStudent, StudentOutput, load_student_architecture
 from .teacher import TeacherCache
+from .teacher_tower import student_on_teacher_tower
 
 CACHE_INFO_NAME = "teacher_cache.json"
 
@@ -61,9 +62,10 @@ class DistillationModel(nn.Module):
         self.scoring_config = scoring_config
         self.provenance = provenance
 
-    def forward(self, pixel_values: torch.Tensor, teacher_probs: torch.Tensor, teacher_c_l: torch.Tensor,
-                labels: torch.Tensor | None = None, clarity_labels: torch.Tensor | None = None) -> StudentOutput:
-        out = self.student(pixel_values)
+    def forward(self, teacher_probs: torch.Tensor, teacher_c_l: torch.Tensor, labels: torch.Tensor | None = None,
+                clarity_labels: torch.Tensor | None = None, pixel_values: torch.Tensor | None = None,
+                vision_tokens: torch.Tensor | None = None) -> StudentOutput:
+        out = self.student(pixel_values=pixel_values, vision_tokens=vision_tokens)
         logits, clear = out.score_logits.float(), out.clear_logit.float()  # the loss in float32 under autocast
         loss = distillation_loss(logits, clear, teacher_probs.float(), teacher_c_l.float(), kd_ratio=self.kd_ratio,
                                  temperature=self.temperature, labels=labels, clarity_labels=clarity_labels,
@@ -106,7 +108,10 @@ def build_distill_parts(recipe, accelerator) -> DistillParts:
     scoring = teacher_scoring_config(recipe)
     cfg = load_student_architecture(recipe.model.architecture, recipe.model.overrides)
     cfg = dataclasses.replace(cfg, factors=scoring.factor_keys)
-    student = CleanMapStudent.from_config(cfg, init=recipe.model.init)
+    if cfg.tower == "teacher":  # the teacher's frozen tower, copied and checked equal; model.init does not apply
+        student = student_on_teacher_tower(cfg, teacher)
+    else:
+        student = CleanMapStudent.from_config(cfg, init=recipe.model.init)
     if recipe.model.gradient_checkpointing and hasattr(student.vision_tower, "set_grad_checkpointing"):
         student.vision_tower.set_grad_checkpointing(True)
 
@@ -120,40 +125,86 @@ def build_distill_parts(recipe, accelerator) -> DistillParts:
         if len(ds) == 0:
             raise ValueError(f"{data.path} ({name}): the split is empty")
 
+    splits = {"train": train_ds, "eval": eval_ds}
+    labelled = {"train": True, "eval": True}
+    for i, path in enumerate(d.extra_data):  # unlabeled images: the KD terms only
+        splits[f"extra{i}"], labelled[f"extra{i}"] = load_extra(path, data.train_split), False
+    src = {"train": f"{data.path} (train)", "eval": f"{data.path} (held-out)",
+           **{f"extra{i}": f"{path} (distill.extra_data)" for i, path in enumerate(d.extra_data)}}
+    info: dict = {"teacher": str(teacher)}
+    tokens = dict.fromkeys(splits)
+    if student.reads_tokens and student.config.vision.frozen and data.feature_cache:
+        tokens, info["feature_cache"] = cached_tokens(student, splits, src, data, accelerator)
+    from_tokens = cfg.tower == "teacher" and tokens["train"] is not None  # the teacher's own tokens
+
     cache_dir = Path(d.cache_dir) if d.cache_dir else Path(run.output_dir) / "teacher_cache"
     teacher_cfg = dataclasses.replace(scoring, dtype=d.teacher_dtype)
     cache = TeacherCache(teacher, cache_dir, scoring_config=teacher_cfg, device=accelerator.device,
                          batch_size=d.teacher_batch_size)
-    src = str(data.path)
+    targets = {}
     with accelerator.main_process_first():  # the main process fills the cache, the others read it
-        train_targets, train_stats = cache.targets(train_ds, source=f"{src} (train)",
-                                                   progress=accelerator.is_main_process,
-                                                   allow_absolute=data.allow_absolute_paths)
-        eval_targets, eval_stats = cache.targets(eval_ds, source=f"{src} (held-out)",
-                                                 progress=accelerator.is_main_process,
-                                                 allow_absolute=data.allow_absolute_paths)
+        for name, ds in splits.items():
+            targets[name], stats = cache.targets(ds, source=src[name], progress=accelerator.is_main_process,
+                                                 allow_absolute=data.allow_absolute_paths,
+                                                 tokens=tokens[name] if from_tokens else None)
+            info[name] = dict(stats.to_dict(), teacher_inputs="tower tokens" if from_tokens else "images")
     cache.release()
-    info = {"teacher": str(teacher), "fingerprint": cache.fingerprint, "cache": str(cache.root),
-            "train": train_stats.to_dict(), "eval": eval_stats.to_dict()}
+    info.update(fingerprint=cache.fingerprint, cache=str(cache.root))
     if accelerator.is_main_process:
         Path(run.output_dir).mkdir(parents=True, exist_ok=True)
         write_json(Path(run.output_dir) / CACHE_INFO_NAME, info)
 
-    tasks = expand_tasks(data.tasks)
-    keys = student.factor_keys
-    train_set = DistillDataset(train_ds, train_targets, keys, student.image_transform, tasks, f"{src} (train)",
-                               allow_absolute=data.allow_absolute_paths)
-    eval_set = DistillDataset(eval_ds, eval_targets, keys, student.image_transform, tasks, f"{src} (held-out)",
-                              allow_absolute=data.allow_absolute_paths)
+    all_tasks = expand_tasks(data.tasks)
+    sets = {name: DistillDataset(ds, targets[name], student.factor_keys, student.image_transform,
+                                 all_tasks if labelled[name] else (), src[name],
+                                 allow_absolute=data.allow_absolute_paths, tokens=tokens[name])
+            for name, ds in splits.items()}
+    eval_set = sets.pop("eval")
+    train_set = sets["train"] if len(sets) == 1 else torch.utils.data.ConcatDataset(list(sets.values()))
     provenance = {"teacher": str(teacher), "teacher_fingerprint": cache.fingerprint, "kd_ratio": d.kd_ratio,
-                  "temperature": d.temperature, "clarity_logit_weight": d.clarity_logit_weight, "data": src,
-                  "init": recipe.model.init}
+                  "temperature": d.temperature, "clarity_logit_weight": d.clarity_logit_weight, "data": str(data.path),
+                  "extra_data": list(d.extra_data), "train_images": len(train_set), "init": student.init}
     model = DistillationModel(student, d.kd_ratio, d.temperature, scoring, provenance, d.clarity_logit_weight)
 
     def evaluate(model, dataset, batch_size, accelerator) -> dict:
         return evaluate_distillation(model, dataset, batch_size, accelerator, scoring)
 
     return DistillParts(model, train_set, eval_set, evaluate, cache_info=info)
+
+
+def load_extra(path: str, split: str):
+    """An unlabeled image set of ``distill.extra_data``: a saved dataset (its ``split`` when it
+    holds a DatasetDict) with ``id`` and ``image`` columns."""
+    import datasets
+
+    if not Path(path).is_dir():
+        raise ConfigError(f"distill.extra_data {path}: no such dataset directory")
+    ds = datasets.load_from_disk(str(path))
+    if isinstance(ds, datasets.DatasetDict):
+        if split not in ds:
+            raise ConfigError(f"distill.extra_data {path}: no {split!r} split (has {', '.join(ds)})")
+        ds = ds[split]
+    missing = [c for c in ("id", "image") if c not in ds.column_names]
+    if missing:
+        raise ConfigError(f"distill.extra_data {path}: no {' or '.join(missing)} column")
+    return ds
+
+
+def cached_tokens(student: CleanMapStudent, splits: dict, sources: dict, data, accelerator) -> tuple[dict, dict]:
+    """The frozen tower's tokens of every row of each split, (rows, N, C) float16, read from the
+    training feature cache (``data.feature_cache_dir``, default ``DATA_DIR/tower_features``) or
+    computed into it (:func:`cleanmap_train.train.feature_cache.extract_features`). A ``tower:
+    teacher`` student has the teacher's tower fingerprint, so the teacher training's entries are used."""
+    from ..train.feature_cache import FeatureCache, cache_root, extract_features, tower_fingerprint
+
+    cache = FeatureCache(cache_root(data.path, data.feature_cache_dir), tower_fingerprint(student))
+    tokens, summaries = {}, {}
+    for name, ds in splits.items():
+        t, summaries[name] = extract_features(student, ds, cache, False, accelerator, sources[name],
+                                              progress=accelerator.is_main_process,
+                                              allow_absolute=data.allow_absolute_paths)
+        tokens[name] = t[:, 0]
+    return tokens, summaries
 
 
 @torch.no_grad()

@@ -11,6 +11,8 @@ what the fusion sees, after VACW, the ceiling and the piecewise DPCS:
 * ``s_l_equal``: the share of images whose S_L (``visibility``, round(10 C_L) on the paper's
   route) equals the teacher's. S_L enters DPCS directly, so one step of S_L moves DPCS by up to
   one point; a rank correlation alone does not show it.
+* ``upload_equal``: the share of images where both make the same upload decision, DPCS >= 7 (the
+  paper's update threshold, :data:`UPLOAD_THRESHOLD`) or not: the decision a vehicle acts on.
 
 A correlation is None where it is undefined (a constant side, fewer than two images).
 """
@@ -24,6 +26,8 @@ import numpy as np
 from .metrics import srcc_or_none
 
 ANSWERS = np.arange(11)
+#: The update threshold the paper recommends on a confidence (docs/method.md, "GCS and DPCS": 7.0).
+UPLOAD_THRESHOLD = 7.0
 
 
 def expected_scores(rows: Sequence[Mapping], key: str) -> np.ndarray:
@@ -36,7 +40,7 @@ def student_agreement(teacher_rows: Sequence[Mapping], student_rows: Sequence[Ma
     """Agreement of ``student_rows`` with ``teacher_rows`` (same images, same order).
 
     Returns ``n``, ``dpcs_srcc``, ``expected_score_srcc`` (key -> SRCC or None),
-    ``min_factor_srcc`` and ``s_l_equal`` (share in [0, 1]).
+    ``min_factor_srcc``, ``s_l_equal`` and ``upload_equal`` (shares in [0, 1]).
     """
     if len(teacher_rows) != len(student_rows):
         raise ValueError(f"{len(teacher_rows)} teacher rows and {len(student_rows)} student rows")
@@ -45,11 +49,13 @@ def student_agreement(teacher_rows: Sequence[Mapping], student_rows: Sequence[Ma
     factors = {k: srcc_or_none(expected_scores(student_rows, k), expected_scores(teacher_rows, k)) for k in keys}
     dpcs = srcc_or_none(np.array([r["dpcs"] for r in student_rows], np.float64),
                         np.array([r["dpcs"] for r in teacher_rows], np.float64))
-    s_l = np.mean([int(s["visibility"]) == int(t["visibility"]) for s, t in zip(student_rows, teacher_rows,
-                                                                               strict=True)])
+    pairs = list(zip(student_rows, teacher_rows, strict=True))
+    s_l = np.mean([int(s["visibility"]) == int(t["visibility"]) for s, t in pairs])
+    upload = np.mean([(s["dpcs"] >= UPLOAD_THRESHOLD) == (t["dpcs"] >= UPLOAD_THRESHOLD) for s, t in pairs])
     return {"n": len(teacher_rows), "dpcs_srcc": dpcs, "expected_score_srcc": factors,
             "min_factor_srcc": min((v for v in factors.values() if v is not None), default=None),
-            "s_l_equal": float(s_l)}
+            "s_l_equal": float(s_l), "upload_equal": float(upload),
+            "teacher_upload_share": float(np.mean([t["dpcs"] >= UPLOAD_THRESHOLD for t in teacher_rows]))}
 
 
 def agreement_by_id(teacher: Mapping[str, Mapping], student: Mapping[str, Mapping], keys: Sequence[str]) -> dict:

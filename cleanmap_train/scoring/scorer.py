@@ -39,6 +39,7 @@ from .base import BaseScorer
 from .candidates import CandidateTree, answer_sequences, lane_clarity_token, lane_unclarity_token
 from .model_dir import CONFIG_NAME, MLLM_MODEL_TYPE, open_mllm, read_model_config
 from .packing import LANE_CLARITY_TASK, PackedPrompts, PromptBlock, choose_rows
+from .rows import score_rows
 from .settings import ScoringConfig
 
 #: Attention backends that take the custom 4D (tree) mask of the packed pass.
@@ -214,14 +215,21 @@ class Scorer(BaseScorer):
             use_cache=True, logits_to_keep=p.read_index.to(self.device), **{self._cache_kw: cache})
         return out.logits.view(batch, p.rows, *out.logits.shape[1:])
 
-    def answer_logits(self, pixel_values: torch.Tensor) -> AnswerLogits:
-        """The three passes and the logits read from them, for a (B, 3, S, S) batch.
+    def answer_logits(self, pixel_values: torch.Tensor | None = None,
+                      vision_tokens: torch.Tensor | None = None) -> AnswerLogits:
+        """The three passes and the logits read from them, for a (B, 3, S, S) batch, or for the
+        tower's tokens of one (B, N, C) (a feature cache's: step 1 without the tower).
 
         Runs in the caller's grad mode: the scorer's own methods call it under
         ``torch.inference_mode``, training's evaluation under ``torch.no_grad`` (the same numbers;
         inference tensors must not reach a model that trains on).
         """
-        image_embeds = self.vision_pass(pixel_values)
+        if (pixel_values is None) == (vision_tokens is None):
+            raise ValueError("give exactly one of pixel_values and vision_tokens")
+        if vision_tokens is None:
+            image_embeds = self.vision_pass(pixel_values)
+        else:
+            image_embeds = self.model.encode_tokens(vision_tokens.to(self.device)).to(self.compute_dtype)
         b = image_embeds.shape[0]
         return AnswerLogits.read(self.packed, self.packed_pass(self.prefix_pass(image_embeds), b))
 
@@ -246,3 +254,14 @@ class Scorer(BaseScorer):
     def distributions(self, pixel_values: torch.Tensor) -> tuple[dict[str, np.ndarray], np.ndarray]:
         """``({factor key: (B, 11) P(answer = i)}, (B,) C_L)`` as float64 numpy arrays."""
         return self.answer_logits(pixel_values).distributions(self.config.lane_clarity_logit)
+
+    @torch.inference_mode()
+    def score_tokens(self, vision_tokens: torch.Tensor) -> list[dict]:
+        """Rows (without ``id``) for the tower tokens (B, N, C) of B images, in batches of
+        ``config.batch_size``: the rows of those images without running the tower again."""
+        rows = []
+        for start in range(0, vision_tokens.shape[0], self.config.batch_size):
+            out = self.answer_logits(vision_tokens=vision_tokens[start:start + self.config.batch_size])
+            probs, c_l = out.distributions(self.config.lane_clarity_logit)
+            rows.extend(score_rows(probs, c_l, self.config))
+        return rows

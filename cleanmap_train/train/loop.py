@@ -325,7 +325,7 @@ class _Run:
                 st.batches_in_epoch += 1
                 self.window[0] += loss.detach().double()
                 self.window[1] += 1
-                samples += batch["input_ids" if "input_ids" in batch else "pixel_values"].shape[0] * acc.num_processes
+                samples += batch[next(k for k in ("input_ids", "pixel_values", "vision_tokens") if k in batch)].shape[0] * acc.num_processes
                 if not acc.sync_gradients:
                     continue
                 st.global_step += 1
