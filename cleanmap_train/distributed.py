@@ -17,7 +17,8 @@ processes on this machine, each with ``threads`` intra-op threads that sleep rat
 when idle (``OMP_WAIT_POLICY=PASSIVE``: OpenMP's spinning threads take a shared core from the
 other processes). :func:`resolve_processes` turns a ``processes`` setting (``auto`` or N) into N:
 ``auto`` is the number of cores this process may run on (``os.sched_getaffinity``), on a CPU
-machine; on a GPU machine one process per GPU comes from the launchers above.
+machine, or 1 where the caller's estimate of the job says the processes would not pay for their
+start (:func:`pays_for_start`); on a GPU machine one process per GPU comes from the launchers above.
 """
 
 from __future__ import annotations
@@ -27,7 +28,7 @@ import signal
 import subprocess
 import sys
 import threading
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 #: The environment every started process gets (on top of this process's own).
 PROCESS_ENV = {"OMP_WAIT_POLICY": "PASSIVE", "KMP_BLOCKTIME": "0"}
@@ -105,17 +106,23 @@ def available_cores() -> int:
         return os.cpu_count() or 1
 
 
-def resolve_processes(setting: int | str, device: str = "auto", divides: Sequence[int] = ()) -> int:
+def resolve_processes(setting: int | str, device: str = "auto", divides: Sequence[int] = (),
+                      saving: Callable[[int], float] | None = None, start_seconds: float = 0.0) -> int:
     """A ``processes`` setting -> how many processes to start on this machine.
 
     ``auto``: :func:`available_cores` on a CPU machine (see :func:`uses_cpu`), else 1; then the
     largest count up to that which divides every number of ``divides`` (batch sizes that are
-    split over the processes). An explicit N must divide them (``ValueError`` otherwise).
+    split over the processes); then 1 where ``saving(n)``, the seconds of work n processes would
+    save over one (the caller's estimate), does not exceed ``start_seconds``, what starting them
+    costs (:func:`pays_for_start`). An explicit N must divide them (``ValueError`` otherwise)
+    and is started whatever the job's size.
     """
     if setting == "auto":
         n = available_cores() if uses_cpu(device) else 1
         while n > 1 and any(d % n for d in divides):
             n -= 1
+        if n > 1 and saving is not None and not pays_for_start(saving(n), start_seconds):
+            return 1
         return n
     if isinstance(setting, bool) or not isinstance(setting, int) or setting < 1:
         raise ValueError(f"processes must be 'auto' or an integer >= 1, got {setting!r}")
@@ -123,6 +130,18 @@ def resolve_processes(setting: int | str, device: str = "auto", divides: Sequenc
     if bad:
         raise ValueError(f"processes={setting} does not divide the batch size(s) {bad} that are split over them")
     return setting
+
+
+def pays_for_start(saved_seconds: float, start_seconds: float) -> bool:
+    """True when the seconds that several processes save on a job exceed what starting them costs."""
+    return saved_seconds > start_seconds
+
+
+def parallel_saving(saved_by_two: float, n: int) -> float:
+    """The seconds ``n`` processes save on work that two processes save ``saved_by_two`` seconds
+    on: the saving of perfect scaling, ``(1 - 1/n)`` of the one-process time, in proportion to
+    the measured two-process one."""
+    return saved_by_two * (1.0 - 1.0 / n) / 0.5
 
 
 def launch_processes(n: int, module: str, args: Sequence[str], threads: int = 1) -> int:

@@ -145,7 +145,10 @@ def run(args) -> int:
     except OutputError as e:
         raise UsageError(str(e)) from None
     if launched_world_size() == 1 and uses_cpu(config.device):
-        processes = resolve_processes(args.processes, config.device)
+        from ..scoring.runner_processes import START_SECONDS, saved_seconds
+
+        processes = resolve_processes(args.processes, config.device, saving=lambda n: saved_seconds(len(inputs), n),
+                                      start_seconds=START_SECONDS)  # auto: 1 where the images do not pay for the start
         if processes > 1:
             return run_processes(args, config, processes)
         try:

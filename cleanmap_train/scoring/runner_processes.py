@@ -22,10 +22,28 @@ import sys
 import tempfile
 from pathlib import Path
 
-from ..distributed import launch_processes
+from ..distributed import launch_processes, parallel_saving
 from .runner import ScoreSummary
 
 MODULE = "cleanmap_train.scoring.runner_processes"
+
+# ``--processes auto`` starts one process per core only where the images they split save more than
+# their start costs. Measured on this project's 2-core Xeon (docs/training.md, "Every core of one
+# machine"): eval/bench_cores.py scored 86.1 images/s in one process and 134.3 in two (the tiny CPU
+# model, batch 32), and eval/bench_whole_machine.py's `cleanmap score` of 300 images took 13.8 s in two
+# processes against 13.1 s in one, 0.7 s longer though the scoring saved 1.25 s: the start (torch's
+# launcher and the two processes importing torch and loading the model, where one process loads it
+# once) cost 1.95 s.
+#: Seconds that starting the scoring processes costs beside scoring in the command's own process.
+START_SECONDS = 1.95
+#: Seconds two processes save per image scored.
+SAVED_PER_IMAGE = 1 / 86.1 - 1 / 134.3
+
+
+def saved_seconds(images: int, n: int) -> float:
+    """The seconds ``n`` scoring processes are estimated to save over one on ``images`` images
+    (:func:`cleanmap_train.distributed.parallel_saving` of :data:`SAVED_PER_IMAGE`)."""
+    return parallel_saving(images * SAVED_PER_IMAGE, n)
 
 
 def _errors():
