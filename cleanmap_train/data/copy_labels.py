@@ -40,6 +40,15 @@ NOTE_SEVERITY = 3
 NOTE_SHARE = 0.5
 
 
+def survives_input_size(mask: np.ndarray, size: int | None) -> bool:
+    """Whether any paint of ``mask`` is left at the input side ``size`` (:func:`at_input_size`); a
+    photo whose paint vanishes there has no measured label and is left out of the checks."""
+    if size is None:
+        return bool(np.asarray(mask).any())
+    cover = cv2.resize(np.asarray(mask, np.float32), (size, size), interpolation=cv2.INTER_AREA)
+    return bool((cover >= RESIZED_PAINT_COVERAGE).any())
+
+
 def at_input_size(image: np.ndarray, mask: np.ndarray, size: int | None) -> tuple[np.ndarray, np.ndarray]:
     """``image`` and its paint ``mask`` as a scorer of input side ``size`` sees them: squashed to a
     ``size`` square (``cv2.INTER_AREA``; a pixel stays paint where at least

@@ -29,6 +29,7 @@ from ..data.copy_labels import (
     measured_labels,
     severity_effect,
     severity_notes,
+    survives_input_size,
     synthetic_severity_effect,
 )
 from ..data.frame import Frame
@@ -66,6 +67,12 @@ def input_size(scorer) -> int | None:
     return int(size) if isinstance(size, int) else None
 
 
+def usable_masks(frames: Mapping[str, Frame], size: int | None) -> dict[str, np.ndarray]:
+    """The paint masks of the photos that have one and whose paint survives the input side ``size``."""
+    return {p: f.lane_mask for p, f in frames.items()
+            if f.lane_mask is not None and survives_input_size(f.lane_mask, size)}
+
+
 def measured_reference(frames: Mapping[str, Frame], clear: Mapping[str, Path], copies: Sequence[Copy],
                        copy_paths: Mapping[str, Path], size: int | None = None
                        ) -> tuple[dict[str, int], dict[str, dict[str, float]]]:
@@ -73,7 +80,7 @@ def measured_reference(frames: Mapping[str, Frame], clear: Mapping[str, Path], c
     at the photo's paint mask (at the scorer's input side ``size``,
     :func:`~cleanmap_train.data.copy_labels.at_input_size`), and image id -> the generic peers of
     the same image (:func:`~cleanmap_train.evaluation.peers.peer_measures`), read in one pass."""
-    masks = {p: f.lane_mask for p, f in frames.items() if f.lane_mask is not None}
+    masks = usable_masks(frames, size)
     todo = [(p, clear[p], p) for p in masks] + [(c.id, copy_paths[c.id], c.photo) for c in copies if c.photo in masks]
     labels, peers = {}, {}
     for image_id, path, photo in todo:
@@ -152,7 +159,7 @@ def counterfactual_section(values: Mapping[str, Mapping[str, float]], edited: Ma
     (``values``: name -> {photo id -> value}, ``edited``: name -> {(photo id, edit) -> value}), and
     of the visibility measured at the paint (``"measured"``: photos with a mask), with the targets."""
     out = {m: counterfactual_summary(values[m], edited[m]) for m in values}
-    masks = {p: f.lane_mask for p, f in frames.items() if f.lane_mask is not None}
+    masks = usable_masks(frames, size)
     base = measured_labels(((p, frames[p].image, m) for p, m in masks.items()), size)
     measured = measured_labels(((f"{p}|{e}", _read(paths[(p, e)]), masks[p]) for p, e in paths if p in masks), size)
     out["measured"] = counterfactual_summary(base, {tuple(k.split("|", 1)): v for k, v in measured.items()})

@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..data.copy_labels import measured_labels
+from ..data.copy_labels import measured_labels, survives_input_size
 from ..data.images import load_image
 from ..data.real_split import RealPhoto
 from ..evaluation.peers import peer_measures, real_photo_comparison
@@ -56,7 +56,7 @@ def real_photo_peer_report(photos: Sequence[RealPhoto], clear_paths: Mapping[str
     masks = {}
     for p in photos:
         frame = photo_frame(p, max_side)
-        if frame.lane_mask is not None:
+        if frame.lane_mask is not None and survives_input_size(frame.lane_mask, input_size):
             masks[p.id] = frame.lane_mask
     labels, values = {}, {}
     items = [(p.id, p.id, clear_paths[p.id]) for p in photos if p.id in masks]

@@ -14,6 +14,7 @@ from cleanmap_train.data.copy_labels import (
     measured_labels,
     severity_effect,
     severity_notes,
+    survives_input_size,
     synthetic_severity_effect,
 )
 from cleanmap_train.data.paint import remove_paint
@@ -65,6 +66,9 @@ def test_input_size_view_and_errors_name_the_image():
     assert small.shape == (48, 48, 3) and m.shape == (48, 48) and m.dtype == bool
     # 3 px stripes halve to 1.5 px: coverage >= 0.3 keeps 2 columns per stripe
     assert sorted(np.flatnonzero(m.any(axis=0))) == [15, 16, 31, 32]
+    thin = np.zeros((96, 96), bool)
+    thin[40, 40:43] = True  # 3 pixels: less than 0.3 of any pixel at 8 px
+    assert survives_input_size(mask, 48) and not survives_input_size(thin, 8) and survives_input_size(thin, None)
     same, same_mask = at_input_size(img, mask, None)
     assert same is img and same_mask is mask
     with pytest.raises(ValueError, match="^copy-7: lane mask has no lane pixels"):
