@@ -15,9 +15,9 @@ The visibility measure of the data package (:func:`cleanmap_train.data.visibilit
 CIELAB contrast of the paint against the road beside it) is judged by the same edits, and a report
 gives its changes beside the scorer's. CIELAB lightness is a cube root of luminance, so a darker
 exposure lowers the measured contrast (that is how the generator labels night); on the 92 held-out
-fixture photos with a paint mask the measure stays within a point in 86% (exposure x0.8) to 100%
-(white balance, sky) of the photos and falls by 8.9 points on average with the paint removed
-(docs/results.md).
+fixture photos with a paint mask, at 640 px, the measure stays within a point in 86% (exposure x0.8)
+to 100% (white balance, sky) of the photos and falls by 8.9 points on average with the paint removed
+(at the demo scorer's 128 px: 90% of the photos pooled over the edits, 8.3 points; docs/results.md).
 
 :func:`edit_plan` spreads the edits over the photos (each photo gets :data:`EDITS_PER_PHOTO` of
 them, in turn), :func:`counterfactual_summary` counts, per edit, how often a score stays within the
