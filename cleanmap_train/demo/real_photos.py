@@ -10,9 +10,12 @@ made from the same pixels with the data package's operators
 ``over_exposure``, snow) at the severities of :class:`~.config.RealPhotoSettings`. The report
 counts how often a clear photo's visibility ranks above a degraded photo's
 (:mod:`.real_ordering`), per severity and degradation, for the row's S_L and for E[S] of the
-visibility prompt. Writes ``real_photos/{clear,degraded}/...png``, ``scores/real.jsonl``,
-``scores/real_degraded.jsonl``, ``real_photos/report.json`` / ``report.md``,
-``real_photos/photos.png`` (every photo beside its scores) and ``real_photos/examples.png``.
+visibility prompt, and (:mod:`.real_checks`) against the visibility measured at each photo's paint
+mask: the pairs ordered as that label orders them, what each severity does to the paint, the ranking
+against generic peers and the counterfactual edits. Writes ``real_photos/{clear,degraded,counterfactual}/...png``,
+``scores/real.jsonl``, ``scores/real_degraded.jsonl``, ``scores/real_counterfactual.jsonl``,
+``real_photos/report.json`` / ``report.md``, ``real_photos/photos.png`` (every photo beside its scores)
+and ``real_photos/examples.png``.
 """
 
 from __future__ import annotations
