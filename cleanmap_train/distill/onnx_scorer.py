@@ -191,7 +191,13 @@ class OnnxStudentScorer(BatchedRows):
             raise ConfigError(f"{onnx_file}: onnxruntime cannot load the model named in {path} "
                               f"({reason[:300]}{'...' if len(reason) > 300 else ''})") from None
         self.onnx_file = onnx_file
+        self.directory, self.requested_device = d, device
         self.device = self.session.get_providers()[0]
+
+    def with_threads(self, threads: int) -> OnnxStudentScorer:
+        """The same directory and config opened again with ``threads`` intra-op threads (a pool of
+        scorers on one machine, each with its share of the cores)."""
+        return OnnxStudentScorer(self.directory, self.config, threads=threads, device=self.requested_device)
 
     @property
     def image_transform(self) -> NumpyImageTransform:

@@ -84,15 +84,11 @@ class ScoringActor:
 
 
 def _with_threads(scorer, model_dir: str, config: ScoringConfig, device: str, threads: int):
-    """The ONNX student opened again with ``threads`` intra-op threads (its loader takes onnxruntime's
-    default, every core: each actor would then run as many threads as the node has cores, and
-    actors that share a node would spin against each other); any other scorer as it is (torch's
-    threads are set above)."""
-    from ..distill.onnx_scorer import OnnxStudentScorer
-
-    if not isinstance(scorer, OnnxStudentScorer):
-        return scorer
-    return OnnxStudentScorer(model_dir, config, threads=threads, device=device)
+    """A scorer that opens its own runtime's threads (the ONNX student: onnxruntime's default is every
+    core, so actors that share a node would spin against each other) opened again with ``threads``
+    through its ``with_threads``; any other scorer as it is (torch's threads are set above)."""
+    reopen = getattr(scorer, "with_threads", None)
+    return reopen(threads) if callable(reopen) else scorer
 
 
 def batch_rows(scorer, ids: list[str], pixels, failed: list[str | None], transformed: bool) -> list[dict]:
