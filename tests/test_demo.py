@@ -42,7 +42,7 @@ os.environ.setdefault("HF_HUB_OFFLINE", "1")
 
 MAP = "fixtures/real_maps/lanelet2_karlsruhe/mapping_example.osm"
 TINY = {
-    "data": {"n_train": 24, "n_heldout": 12, "num_proc": 1, "real_per_photo": 1},
+    "data": {"n_train": 24, "n_heldout": 12, "num_proc": 1, "real_per_photo": 1, "real_paint_removed": False},
     "train": {"overrides": ["run.max_steps=2", "run.save_steps=null", "data.eval_max_rows=2",
                             "pretrain.steps=3", "pretrain.batch_size=4", "pretrain.logging_steps=1",
                             "model.overrides.vision.image_size=64", "tracking.report_to=[]",
@@ -51,11 +51,9 @@ TINY = {
     "real": {"max_photos": 2, "degradations": {"fog": {"operator": "fog"}}, "severities": [3, 9], "max_side": 128},
     "alignment": {"bootstrap_resamples": 20},
     "fusion": {"n_link_areas": 1, "maps_per_area": 3, "images_per_map": 2},
-    "deploy": {"steps": 2, "batch_size": 8, "max_train_rows": 16, "timing_images": 4,  # tests/test_demo_deploy.py
-               "overrides": ["model.architecture=student_resnet10t_half", "model.init=random",
-                             "model.overrides.vision.image_size=64",
-                             "model.overrides.vision.timm_kwargs.channels=[8,16,32,64]",
-                             "model.overrides.vision.timm_kwargs.stem_width=8"]},
+    # the default student (the teacher's tower, its tokens from the train stage's cache), a narrow head
+    "deploy": {"steps": 2, "batch_size": 8, "max_train_rows": 16, "timing_images": 4, "train_threads": 1,
+               "overrides": ["model.overrides.head.hidden=32"]},  # tests/test_demo_deploy.py
 }
 STAGES = ("table1", "data", "train", "export", "score", "real_photos", "culane", "alignment", "fusion", "deploy",
           "fusion_student", "readme")

@@ -29,10 +29,10 @@ class DataSettings:
     n_heldout: int = 400                 # held-out synthetic images: the alignment report's data
     heldout_seed: int = 1                # a different seed: no held-out image is a training image
     mix: str = "balanced"                # generator mix of both sets (cleanmap_train.data.conditions.MIXES)
-    real_per_photo: int = 4              # degraded copies of each real training photo (237 photos: 948 copies; 0: none)
+    real_per_photo: int = 8              # degraded copies of each real training photo (237 photos: 1,896 copies; 0: none)
     real_seed: int = 0                   # seed of those copies' degradations
     real_mix: str = "natural"            # their mix: one condition and few extras, so clean and mild copies are common
-    real_paint_removed: bool = False     # also each training photo with its paint inpainted (visibility measured: 0)
+    real_paint_removed: bool = True      # also each training photo with its paint inpainted (visibility measured: 0)
     image_size: int | None = None        # None: the recipe architecture's input size (vision.image_size)
     num_proc: int = 2                    # worker processes that render (same bytes as one process)
 
@@ -57,7 +57,9 @@ class TrainSettings:
     """The training recipe the demo runs (``cleanmap train --config RECIPE`` semantics)."""
 
     recipe: str = "recipes/tiny_cpu.yaml"  # recipe YAML; data.path and run.output_dir are set by the demo
-    overrides: list[str] = field(default_factory=list)  # dotted recipe overrides, e.g. ["run.max_steps=3"]
+    # dotted recipe overrides; 1,000 prompt fine-tuning steps for the demo's larger real side (8 copies
+    # and a paint-removed copy per photo; docs/results.md measures it against 800 steps and 4 copies)
+    overrides: list[str] = field(default_factory=lambda: ["run.max_steps=1000"])
 
 
 @dataclass
@@ -167,20 +169,23 @@ class FusionSettings:
 @dataclass
 class DeploySettings:
     """The deploy stage (:mod:`.deploy_stage`): a student distilled from the exported model, in ONNX,
-    beside its teacher. Sized to add about 3 minutes to ``make demo`` on two cores."""
+    beside its teacher. Sized to take at most about 2 minutes of ``make demo`` on two cores: the
+    student shares the teacher's tower, so its training images' tokens are the train stage's cache and
+    the teacher runs from them once per image."""
 
     enabled: bool = True                 # false: no student (the stage writes a report saying so)
     recipe: str = "recipes/distill_student.yaml"  # the distillation recipe; the demo sets teacher, data and sizes
-    steps: int = 50                      # distillation steps (agreement flattens early: docs/deployment.md)
-    batch_size: int = 32                 # training images per step
-    max_train_rows: int = 800            # training images the teacher scores once into its cache
+    steps: int = 1500                    # distillation steps of the head (docs/deployment.md: agreement by steps and images)
+    batch_size: int = 64                 # training images per step
+    max_train_rows: int = 5000           # training images the teacher scores once into its cache (the demo has 4,973)
     overrides: list[str] = field(default_factory=list)  # dotted recipe overrides, e.g. ["distill.kd_ratio=0.5"]
     quantize: bool = True                # also the static int8 ONNX form (calibrated on the real fixture photos)
     timing_images: int = 64              # held-out images timed at batch 1 and batch 32 (teacher and students)
-    threads: int = 1                     # intra-op threads of every form while timed (and of the student's training)
+    threads: int = 1                     # intra-op threads of every form while timed
+    train_threads: int = 2               # intra-op threads of the teacher's cache fill and the head's training
 
     def __post_init__(self):
-        for name in ("steps", "batch_size", "max_train_rows", "timing_images", "threads"):
+        for name in ("steps", "batch_size", "max_train_rows", "timing_images", "threads", "train_threads"):
             if getattr(self, name) < 1:
                 raise ValueError(f"deploy.{name} must be >= 1, got {getattr(self, name)}")
 

@@ -47,8 +47,8 @@ def distill_recipe(ctx: StageContext):
     sizes = [f"distill.teacher={ctx.path(MODEL_DIR)}", f"data.path={ctx.path(TRAIN_DIR)}",
              f"run.output_dir={ctx.path(REPORT_DIR, 'train')}", f"run.max_steps={d.steps}",
              f"run.batch_size={d.batch_size}", f"run.eval_steps={d.steps}", "run.save_steps=null",
-             f"data.max_train_rows={d.max_train_rows}", "data.eval_max_rows=64", "run.progress_bar=false",
-             f"run.cpu_threads={d.threads}", "tracking.report_to=[]"]
+             f"data.max_train_rows={d.max_train_rows}", "data.eval_max_rows=64", "data.eval_fraction=0.02",
+             "run.progress_bar=false", f"run.cpu_threads={d.train_threads}", "tracking.report_to=[]"]
     return load_recipe(resolve_path(d.recipe), sizes + list(d.overrides))
 
 
@@ -180,6 +180,7 @@ def stage_deploy(ctx: StageContext) -> dict:
     first = next(iter(students))
     for name in list(students)[1:]:  # the int8 form against float32 on the same held-out images
         table[name]["max_abs_delta_p_vs_float32"] = max_delta_p(rows[first], rows[name], keys)
+        table[name]["vs_float32"] = agreement(rows[first], rows[name], keys)
     n_time = min(d.timing_images, len(heldout))
     images = [heldout[i]["image"].convert("RGB") for i in range(n_time)]
     for name, t in timings({"teacher": teacher, **students}, images, d.threads).items():
@@ -187,12 +188,16 @@ def stage_deploy(ctx: StageContext) -> dict:
     base = table["teacher"]["images_per_second_batch32"]
     for name in students:
         table[name]["speedup_batch32"] = table[name]["images_per_second_batch32"] / base
+    saved = json.loads((report_dir / "train" / "final" / "config.json").read_text())
+    cache_info = json.loads((report_dir / "train" / "teacher_cache.json").read_text())
     rep = {"enabled": True, "student": {"architecture": recipe.model.architecture, "steps": result.global_step,
                                         "batch_size": recipe.run.batch_size, "train_seconds": round(train_seconds, 1),
-                                        "image_size": student_size(recipe), "init": recipe.model.init,
+                                        "image_size": saved["vision"]["image_size"], "init": saved["weights"]["init"],
+                                        "tower": saved.get("tower", "own"), "head": saved["head"],
                                         "kd_ratio": recipe.distill.kd_ratio,
                                         "clarity_logit_weight": recipe.distill.clarity_logit_weight,
-                                        "train_rows": d.max_train_rows},
+                                        "train_rows": cache_info["train"]["reused"] + cache_info["train"]["computed"],
+                                        "teacher_inputs": cache_info["train"].get("teacher_inputs", "images")},
            "factors": list(keys), "n_heldout": len(heldout), "n_real": len(teacher_real), "n_real_clear": n_clear,
            "timing": {"images": n_time, "threads": d.threads, "throughput_batch": THROUGHPUT_BATCH},
            "target": AGREEMENT_TARGET, "forms": table}
@@ -206,13 +211,6 @@ def stage_deploy(ctx: StageContext) -> dict:
     return rep
 
 
-def student_size(recipe) -> int:
-    """The student's input side: its architecture's, after the recipe's overrides."""
-    from ..distill.student import load_student_architecture
-
-    return load_student_architecture(recipe.model.architecture, recipe.model.overrides).vision.image_size
-
-
 def _f(v, d: int = 3) -> str:
     return "n/a" if v is None else f"{v:.{d}f}"
 
@@ -222,10 +220,13 @@ def deploy_markdown(rep: dict) -> list[str]:
     if not rep.get("enabled"):
         return ["The deploy stage is off (`deploy.enabled=false`)."]
     s, t = rep["student"], rep["timing"]
-    lines = [f"A `{s['architecture']}` student (input {s['image_size']} px, {s.get('init', 'random')} start) distilled "
-             f"from the demo's model for {s['steps']} steps of {s['batch_size']} images ({s['train_seconds']:.0f} s, "
-             f"kd_ratio {s['kd_ratio']}, clarity_logit_weight {s.get('clarity_logit_weight', 0.0)}, at most "
-             f"{s['train_rows']} training images), exported to ONNX. Agreement = SRCC against the teacher's "
+    what = (f"the teacher's own frozen tower (copied and checked equal, input {s['image_size']} px) and a head over its "
+            f"token grid ({_head_words(s['head'])}), trained on the tower tokens of the train stage's cache, the teacher "
+            f"run from the same tokens" if s.get("tower") == "teacher" else
+            f"its own tower (input {s['image_size']} px, {s.get('init', 'random')} start), trained end to end")
+    lines = [f"A `{s['architecture']}` student ({what}) distilled from the demo's model for {s['steps']} steps of "
+             f"{s['batch_size']} images ({s['train_seconds']:.0f} s, kd_ratio {s['kd_ratio']}, clarity_logit_weight "
+             f"{s.get('clarity_logit_weight', 0.0)}, {s['train_rows']} training images), exported to ONNX. Agreement = SRCC against the teacher's "
              f"rows of the same images: E[S] per factor (the lowest of the {len(rep['factors'])} factors shown) and "
              f"DPCS, and the share of images whose S_L = round(10 C_L) equals the teacher's, on the {rep['n_heldout']} synthetic held-out images and on the {rep['n_real']} held-out real "
              f"images ({rep['n_real_clear']} photos and their degraded copies). Speed: {t['images']} held-out images, "
@@ -248,11 +249,31 @@ def deploy_markdown(rep: dict) -> list[str]:
     per = rep["forms"][name]["heldout"]["expected_score_srcc"]
     lines += ["", f"E[S] SRCC per factor, {name}, held-out: "
               + ", ".join(f"{k} {_f(v)}" for k, v in per.items()) + "."]
+    lines.append("Upload decision (DPCS >= 7, the paper's update threshold) the same as the teacher's: "
+                 + ", ".join(f"{n} {_f(m['heldout'].get('upload_equal'))} held-out / {_f(m['real'].get('upload_equal'))} real"
+                             for n, m in rep["forms"].items() if n != "teacher")
+                 + f" (the teacher uploads {_f(per_teacher_share(rep, 'heldout'))} of the held-out images and "
+                   f"{_f(per_teacher_share(rep, 'real'))} of the real ones).")
     for n, m in rep["forms"].items():
         if "max_abs_delta_p_vs_float32" in m:
+            vs = m.get("vs_float32") or {}
             lines.append(f"{n} against ONNX float32 on the held-out images: largest |delta P| over every answer "
-                         f"probability and C_L {m['max_abs_delta_p_vs_float32']:.4f}.")
+                         f"probability and C_L {m['max_abs_delta_p_vs_float32']:.4f}; DPCS SRCC {_f(vs.get('dpcs_srcc'))}, "
+                         f"S_L equal {_f(vs.get('s_l_equal'))}.")
     return lines
+
+
+def per_teacher_share(rep: dict, part: str) -> float | None:
+    """The share of images the teacher would upload (DPCS >= 7) on ``part`` (held-out or real)."""
+    forms = [m for n, m in rep["forms"].items() if n != "teacher"]
+    return forms[0][part].get("teacher_upload_share") if forms else None
+
+
+def _head_words(head: dict) -> str:
+    if head.get("layers"):
+        return f"{head['layers']} transformer layer(s) of width {head['width']}"
+    norm = "a LayerNorm, " if head.get("norm") else ""
+    return f"{norm}the tokens flattened into {head['hidden']} hidden units" if head.get("hidden") else f"{norm}linear"
 
 
 def deploy_summary(rep: dict) -> dict:
@@ -261,6 +282,7 @@ def deploy_summary(rep: dict) -> dict:
         name: {"dpcs_srcc_heldout": m["heldout"]["dpcs_srcc"], "min_factor_srcc_heldout": m["heldout"]["min_factor_srcc"],
                "dpcs_srcc_real": m["real"]["dpcs_srcc"], "min_factor_srcc_real": m["real"]["min_factor_srcc"],
                "s_l_equal_heldout": m["heldout"].get("s_l_equal"), "s_l_equal_real": m["real"].get("s_l_equal"),
+               "upload_equal_heldout": m["heldout"].get("upload_equal"), "upload_equal_real": m["real"].get("upload_equal"),
                "ms_per_image_batch1": m["ms_per_image_batch1"], "speedup_batch32": m["speedup_batch32"],
                "megabytes": m["bytes_on_disk"] / 1e6}
         for name, m in rep["forms"].items() if name != "teacher"}}

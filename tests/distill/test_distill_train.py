@@ -19,8 +19,8 @@ from cleanmap_train.train import load_recipe
 
 def test_recipe_loads_strictly():
     r = load_recipe(RECIPE)
-    assert r.kind == "distill" and r.distill.kd_ratio == 0.9 and r.distill.temperature == 2.0
-    assert r.model.architecture == "student_efficientnet_lite0" and r.model.init == "pretrained"
+    assert r.kind == "distill" and r.distill.kd_ratio == 1.0 and r.distill.temperature == 2.0
+    assert r.model.architecture == "student_teacher_tower" and r.data.feature_cache and r.distill.extra_data == []
     assert r.distill.clarity_logit_weight > 0
     with pytest.raises(ConfigError, match="clarity_logit_weight must be >= 0"):
         load_recipe(RECIPE, ["distill.clarity_logit_weight=-1"])
