@@ -175,7 +175,7 @@ class DeploySettings:
 
     enabled: bool = True                 # false: no student (the stage writes a report saying so)
     recipe: str = "recipes/distill_student.yaml"  # the distillation recipe; the demo sets teacher, data and sizes
-    steps: int = 1500                    # distillation steps of the head (docs/deployment.md: agreement by steps and images)
+    steps: int = 1000                    # distillation steps of the head (docs/deployment.md: agreement by steps and images)
     batch_size: int = 64                 # training images per step
     max_train_rows: int = 5000           # training images the teacher scores once into its cache (the demo has 4,973)
     overrides: list[str] = field(default_factory=list)  # dotted recipe overrides, e.g. ["distill.kd_ratio=0.5"]

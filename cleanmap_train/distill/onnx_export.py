@@ -16,7 +16,8 @@ With ``quantize="int8"`` a statically quantised copy is written beside it (``mod
 onnxruntime's ``quant_pre_process`` (shape inference, graph optimisation), then
 ``quantize_static`` in the QDQ format: the convolutions with int8 weights per output channel and
 uint8 activations whose ranges are calibrated (min/max) on real road photos (:func:`calibration_photos`: up to
-:data:`CALIBRATION_PER_SOURCE` of each source folder, each through the scorer's own transform).
+:data:`CALIBRATION_PER_SOURCE` of each source folder, each through the scorer's own transform); the first
+:data:`FLOAT_CONVS` convolutions, which read the image itself, stay in float32.
 Its parity is measured the same way and reported, not gated; the directory then scores with the
 int8 file. The heads (the pooled features' Gemm layers) stay in float32: quantising them too was
 as fast and moved the DPCS ranking (SRCC 0.980 against float32 instead of 0.997 on 64 held-out
@@ -51,6 +52,11 @@ REAL_IMAGES = Path(__file__).resolve().parents[2] / "fixtures" / "real_images"
 PHOTOS_PER_SOURCE = 2
 #: Calibration photos of the static int8 file taken from each source folder of the real photos.
 CALIBRATION_PER_SOURCE = 40
+#: The first convolutions (in graph order) kept in float32 by the int8 export: the stem and the
+#: first block read the image itself, and their int8 form moved the shared-tower student's DPCS
+#: most (SRCC against float32 on 400 held-out images: 0.800 all convolutions int8, 0.885 the first in
+#: float32, 0.946 the first two; docs/deployment.md).
+FLOAT_CONVS = 2
 
 
 class _Heads(nn.Module):
@@ -145,7 +151,7 @@ def export_student_onnx(src: Path, tmp: Path, config: ScoringConfig, *, opset: i
     meta["onnx"] = {**onnx_info, "file": INT8_FILE, "float32_file": ONNX_FILE,
                     "quantized": "int8 static QDQ of the convolutions (onnxruntime quantize_static: per-channel "
                                  f"QInt8 weights, QUInt8 activations, min/max calibrated on real photos of "
-                                 f"{photos_root}); heads in float32"}
+                                 f"{photos_root}); the first {FLOAT_CONVS} convolutions and the heads in float32"}
     write_json(tmp / "config.json", meta)
     q = _parity(reference, OnnxStudentScorer(tmp, parity_cfg), images)
     report["onnx"] = meta["onnx"]
@@ -173,16 +179,21 @@ class PhotoCalibration(CalibrationDataReader):
 
 def quantize_static_int8(fp32_file: Path, out_file: Path, transform, photos: list[Image.Image]) -> None:
     """``fp32_file`` -> ``out_file``: the convolutions in static QDQ int8 (per-channel weights, uint8
-    activations calibrated by min/max over ``photos``), the heads in float32."""
+    activations calibrated by min/max over ``photos``) but the first :data:`FLOAT_CONVS`, the heads in
+    float32."""
     from onnxruntime.quantization import QuantFormat, QuantType, quantize_static
     from onnxruntime.quantization.shape_inference import quant_pre_process
 
     if not photos:
         raise ValueError(f"{fp32_file}: no calibration photos for static int8 quantisation")
+    import onnx
+
     prepared = out_file.with_name(out_file.stem + ".prepared.onnx")
     try:
         quant_pre_process(str(fp32_file), str(prepared))
+        convs = [n.name for n in onnx.load(str(prepared)).graph.node if n.op_type == "Conv"]
         quantize_static(str(prepared), str(out_file), PhotoCalibration(transform, photos), quant_format=QuantFormat.QDQ, per_channel=True,
-                        activation_type=QuantType.QUInt8, weight_type=QuantType.QInt8, op_types_to_quantize=["Conv"])
+                        activation_type=QuantType.QUInt8, weight_type=QuantType.QInt8, op_types_to_quantize=["Conv"],
+                        nodes_to_exclude=convs[:FLOAT_CONVS])
     finally:
         prepared.unlink(missing_ok=True)

@@ -165,5 +165,7 @@ def test_int8_quantises_the_tower_and_keeps_the_head_in_float(tower_run, tmp_pat
     dequantized = {o for n in graph.node if n.op_type == "DequantizeLinear" for o in n.output}
     convs = [n for n in graph.node if n.op_type == "Conv"]
     heads = [n for n in graph.node if n.op_type in ("Gemm", "MatMul")]
-    assert convs and all(set(n.input) & dequantized for n in convs)  # every convolution reads int8 weights
+    # every convolution but the first two (which read the image) reads int8 weights
+    assert len(convs) > 2 and not any(set(n.input) & dequantized for n in convs[:2])
+    assert all(set(n.input) & dequantized for n in convs[2:])
     assert heads and not any(set(n.input) & dequantized for n in heads)  # the head stays in float32
