@@ -21,6 +21,7 @@ import numpy as np
 import psutil
 import pytest
 from PIL import Image
+from scoring_helpers import assert_same_values, rows_by_id
 
 from cleanmap_train.scoring import ScoringConfig, load_scorer, score_dataset
 from cleanmap_train.scoring.ray_engine import score_on_ray
@@ -32,25 +33,6 @@ pytestmark = pytest.mark.slow
 ROOT = Path(__file__).resolve().parents[2]
 N_IMAGES = 64
 CONFIG = ScoringConfig(factors_set="clear_day", batch_size=2, device="cpu")
-
-
-def _by_id(rows: list[dict]) -> dict[str, dict]:
-    out = {r["id"]: r for r in rows}
-    assert len(out) == len(rows), "an id is written twice"
-    return out
-
-
-def _assert_same_values(a: dict[str, dict], b: dict[str, dict]) -> None:
-    assert a.keys() == b.keys()
-    for k in a:
-        if "error" in a[k]:
-            assert a[k] == b[k]
-            continue
-        assert b[k]["factors"] == a[k]["factors"], k
-        assert b[k]["c_l"] == pytest.approx(a[k]["c_l"], abs=1e-6)
-        assert b[k]["dpcs"] == pytest.approx(a[k]["dpcs"], abs=1e-6)
-        for f, d in a[k]["distributions"].items():
-            assert b[k]["distributions"][f] == pytest.approx(d, abs=1e-6), (k, f)
 
 
 @pytest.fixture(scope="module")
@@ -75,7 +57,7 @@ def job(tmp_path_factory, model):
     reference = d / "one.jsonl"
     summary = score_dataset(load_scorer(d / "model", CONFIG, device="cpu"), images, reference, progress=False)
     assert (summary.scored, summary.errors) == (N_IMAGES, 1)
-    return d / "model", images, _by_id(read_rows(reference))
+    return d / "model", images, rows_by_id(read_rows(reference))
 
 
 def _rows_written(out: Path) -> int:
@@ -88,7 +70,7 @@ def test_rows_equal_one_process_error_rows_included(local_ray, job, tmp_path):
     summary = score_on_ray(model_dir, images, out, config=CONFIG, actors=2, progress=False)
     assert (summary.total, summary.scored, summary.errors, summary.skipped) == (N_IMAGES + 1, N_IMAGES, 1, 0)
     assert summary.rows_in_file == N_IMAGES + 1 and shard_paths(out) == []
-    _assert_same_values(reference, _by_id(read_rows(out)))
+    assert_same_values(reference, rows_by_id(read_rows(out)))
     assert reference["bad.jpg"]["error"].startswith(f"{images / 'bad.jpg'}: cannot read image: ")
 
 
@@ -128,7 +110,7 @@ def test_an_actor_killed_mid_run_leaves_every_id_once(local_ray, job, tmp_path):
     with contextlib.suppress(psutil.NoSuchProcess):  # gone, or dead and not yet reaped
         assert psutil.Process(killed["pid"]).status() == psutil.STATUS_ZOMBIE, killed
     assert (summary.scored, summary.errors, summary.rows_in_file) == (N_IMAGES, 1, N_IMAGES + 1)
-    _assert_same_values(reference, _by_id(read_rows(out)))
+    assert_same_values(reference, rows_by_id(read_rows(out)))
 
 
 def test_a_rerun_after_a_killed_driver_scores_only_what_is_missing(local_ray, job, tmp_path):
@@ -161,4 +143,4 @@ def test_a_rerun_after_a_killed_driver_scores_only_what_is_missing(local_ray, jo
     assert summary.scored + summary.errors == N_IMAGES + 1 - len(done)
     rows = read_rows(out)
     assert len(rows) == N_IMAGES + 1
-    _assert_same_values(reference, _by_id(rows))
+    assert_same_values(reference, rows_by_id(rows))

@@ -22,6 +22,7 @@ import numpy as np
 import psutil
 import pytest
 from PIL import Image
+from scoring_helpers import assert_same_values, rows_by_id
 
 from cleanmap_train.cli import main
 from cleanmap_train.scoring import Scorer, ScoringConfig, score_dataset
@@ -42,23 +43,6 @@ def _images(d: Path, n: int, bad: bool = True) -> Path:
     if bad:
         (d / "bad.jpg").write_bytes(b"\xff\xd8 this is not a jpeg")
     return d
-
-
-def _by_id(rows: list[dict]) -> dict[str, dict]:
-    out = {r["id"]: r for r in rows}
-    assert len(out) == len(rows), "an id is written twice"
-    return out
-
-
-def _assert_same_values(a: dict[str, dict], b: dict[str, dict]) -> None:
-    assert a.keys() == b.keys()
-    for k in a:
-        if "error" in a[k]:
-            assert a[k] == b[k]
-            continue
-        assert b[k]["c_l"] == pytest.approx(a[k]["c_l"], abs=1e-6)
-        for f, d in a[k]["distributions"].items():
-            assert b[k]["distributions"][f] == pytest.approx(d, abs=1e-6), (k, f)
 
 
 def test_dataloader_workers_give_the_rows_of_decoding_in_process(model, tmp_path):
@@ -96,7 +80,7 @@ def job(tmp_path_factory, checkpoint):
     reference = d / "one.jsonl"
     assert main(["score", "--model", str(checkpoint / "model"), "--images", str(images), "--out", str(reference),
                  "--batch-size", "4", "--factors-set", "clear_day", "--no-progress"]) == 0
-    return checkpoint / "model", images, _by_id(read_rows(reference))
+    return checkpoint / "model", images, rows_by_id(read_rows(reference))
 
 
 def test_two_processes_write_every_id_once_with_one_process_values(job, tmp_path):
@@ -107,7 +91,7 @@ def test_two_processes_write_every_id_once_with_one_process_values(job, tmp_path
     assert proc.returncode == 0, proc.stderr[-4000:]
     assert f"process 0 of 2 scored {N_IMAGES // 2} images" in proc.stdout
     assert proc.stdout.count("scored") == 1  # the main process reports
-    _assert_same_values(reference, _by_id(read_rows(out)))
+    assert_same_values(reference, rows_by_id(read_rows(out)))
     assert shard_paths(out) == []
 
 
@@ -145,7 +129,7 @@ def test_kill_9_of_one_process_then_rerun_completes_without_duplicates(job, tmp_
     assert proc.returncode == 0, proc.stderr[-4000:]
     rows = read_rows(out)
     assert len(rows) == N_IMAGES + 1
-    _assert_same_values(reference, _by_id(rows))
+    assert_same_values(reference, rows_by_id(rows))
     assert shard_paths(out) == []
 
 
@@ -160,7 +144,7 @@ def test_processes_started_by_the_command_write_every_id_once_with_one_process_v
     # 160 images + 1 unreadable: process 0 takes ids 0, 2, ... (81), process 1 the other 80
     assert f"2 processes scored {N_IMAGES} images (1 unreadable, 0 already written) of {N_IMAGES + 1}" in printed
     assert f"({N_IMAGES + 1} rows)" in printed
-    _assert_same_values(reference, _by_id(read_rows(out)))
+    assert_same_values(reference, rows_by_id(read_rows(out)))
     assert shard_paths(out) == []
     # a user's error in the processes is the command's usage error (exit 2, one line)
     assert main([*args[:-3], "--factors-set", "all", "--no-progress", "--processes", "2"]) == 2
