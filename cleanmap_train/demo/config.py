@@ -177,7 +177,7 @@ class DeploySettings:
     recipe: str = "recipes/distill_student.yaml"  # the distillation recipe; the demo sets teacher, data and sizes
     steps: int = 1000                    # distillation steps of the head (docs/deployment.md: agreement by steps and images)
     batch_size: int = 64                 # training images per step
-    max_train_rows: int = 5000           # training images the teacher scores once into its cache (the demo has 4,973)
+    max_train_rows: int = 7000           # training images the teacher scores once into its cache (all of the demo's 6,158)
     overrides: list[str] = field(default_factory=list)  # dotted recipe overrides, e.g. ["distill.kd_ratio=0.5"]
     quantize: bool = True                # also the static int8 ONNX form (calibrated on the real fixture photos)
     timing_images: int = 64              # held-out images timed at batch 1 and batch 32 (teacher and students)
