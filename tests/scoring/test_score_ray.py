@@ -123,7 +123,7 @@ def test_a_rerun_after_a_killed_driver_scores_only_what_is_missing(local_ray, jo
     driver = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
                               env=dict(os.environ, RAY_ADDRESS=""))
     try:
-        deadline = time.monotonic() + 120
+        deadline = time.monotonic() + 300  # a second interpreter and two actors import torch on busy cores
         while _rows_written(out) < 5:
             assert driver.poll() is None, driver.stderr.read()[-3000:]
             assert time.monotonic() < deadline, "the driver wrote no rows"
