@@ -60,7 +60,7 @@ def test_training_recipe_loads_strictly(path):
 def test_distill_recipe_has_its_section():
     r = load_recipe(RECIPES / "distill_student.yaml")
     assert r.kind == "distill" and type(r).__name__ == "DistillRecipe"
-    assert (r.distill.teacher, r.distill.kd_ratio, r.distill.temperature) == ("runs/tiny_cpu/export", 0.9, 2.0)
+    assert (r.distill.teacher, r.distill.kd_ratio, r.distill.temperature) == ("runs/tiny_cpu/export", 1.0, 2.0)
     assert r.pretrain.steps == 0
 
 
