@@ -14,7 +14,9 @@ import os
 import platform
 import time
 
-from .real_photos import MEASURE_NAMES, MODERATE
+from .readme_format import at_least, interval, met, num
+from .readme_fusion import fusion_section, fusion_student_lines
+from .readme_real import culane_section, real_section
 from .runner import StageContext, read_marker
 
 #: Targets of the tiny CPU scorer on the synthetic held-out set (the project's, not the paper's):
@@ -30,31 +32,6 @@ DPCS_MAE_TARGET = 1.0
 #: What each C_L route of the factor table is (docs/method.md, "Lane clarity C_L and S_L").
 C_L_ROUTES = {"raw": "raw, the paper's: C_L = sigmoid(logit of \"clear\")",
               "log_odds": "log_odds, ours: C_L = sigmoid(logit \"clear\" - logit \"unclear\")"}
-
-
-# ----------------------------------------------------------------------------- formatting
-def _f(v, d: int = 3) -> str:
-    if v is None:
-        return "-"
-    if isinstance(v, (list, tuple)):
-        return "[" + ", ".join(_f(x, d) for x in v) + "]"
-    return f"{v:.{d}f}" if isinstance(v, float) else str(v)
-
-
-def _ci(ci) -> str:
-    return "" if not ci else f" [{ci[0]:.2f}, {ci[1]:.2f}]"
-
-
-def _pct(x) -> str:
-    return "-" if x is None else f"{100 * x:.0f}%"
-
-
-def _met(ok) -> str:
-    return "-" if ok is None else ("**met**" if ok else "**not met**")
-
-
-def _at_least(x, goal: float) -> bool:
-    return x is not None and x >= goal
 
 
 def _s_l(c_l: float) -> int:
@@ -114,7 +91,7 @@ def _data_section(d: dict, real_mix: str) -> list[str]:
             f"(seed {tr['seed']}{'; every factor spread over 0..10' if d['mix'] == 'balanced' else ''}){real}. "
             f"**Held-out set**: {ho['n']} synthetic images of the same mix with seed {ho['seed']}; no held-out "
             f"image is a training image. All at {d['image_size']} px. Mean label DPCS: training set "
-            f"{_f(tr['label_dpcs_mean'], 2)}, held-out set {_f(ho['label_dpcs_mean'], 2)}. Label histograms: "
+            f"{num(tr['label_dpcs_mean'], 2)}, held-out set {num(ho['label_dpcs_mean'], 2)}. Label histograms: "
             "[data/labels.md](data/labels.md).", ""]
 
 
@@ -127,8 +104,8 @@ def _pretrain_line(p: dict | None) -> str:
     return (f"1. **First stage** (ours: the paper starts from a pretrained MLLM; "
             f"`train/pretrain/summary.json`): {p['steps']} optimizer steps of {p['batch_size']} training images "
             f"through {what}, one linear read-out per factor trained with cross-entropy "
-            f"against the labels; loss {_f(p['first_loss'])} at step {p['first_step']} -> {_f(p['last_loss'])} at "
-            f"step {p['steps']}, in {_f(p['train_seconds'], 0)} s{loaded}.")
+            f"against the labels; loss {num(p['first_loss'])} at step {p['first_step']} -> {num(p['last_loss'])} at "
+            f"step {p['steps']}, in {num(p['train_seconds'], 0)} s{loaded}.")
 
 
 def _finetune_line(t: dict) -> str:
@@ -136,8 +113,8 @@ def _finetune_line(t: dict) -> str:
     return (f"{'2' if t.get('pretrain') else '1'}. **Prompt fine-tuning** (the paper's objective: cross-entropy on "
             f"the answers of the prompts, docs/method.md \"Training recipe of the paper\"): {t['steps']} optimizer "
             f"steps over {t['train_examples']} (image, task) examples"
-            + (f", {_f(secs, 0)} s of training steps" if secs is not None else "")
-            + f"; last training loss {_f(t['last_loss'])}.")
+            + (f", {num(secs, 0)} s of training steps" if secs is not None else "")
+            + f"; last training loss {num(t['last_loss'])}.")
 
 
 def _monitor_lines(ev: dict, monitor: dict | None) -> list[str]:
@@ -151,9 +128,9 @@ def _monitor_lines(ev: dict, monitor: dict | None) -> list[str]:
     lines = [f"Held-out monitor at the end of training{where}; E[S] of each prompt against its label, and for "
              "`s_l_<route>` S_L of that C_L route (its MAE is that of 10 C_L):", "",
              "| prompt | SRCC | MAE | MAE of the median answer |", "|---|---|---|---|"]
-    lines += [f"| {n} | {_f(ev.get(f'eval_srcc/{n}'))} | {_f(ev.get(f'eval_mae/{n}'))} | "
-              f"{_f(ev.get(f'eval_mae_median/{n}'))} |" for n in names]
-    rest = ", ".join(f"{k} {_f(v)}" for k, v in ev.items() if "/" not in k)
+    lines += [f"| {n} | {num(ev.get(f'eval_srcc/{n}'))} | {num(ev.get(f'eval_mae/{n}'))} | "
+              f"{num(ev.get(f'eval_mae_median/{n}'))} |" for n in names]
+    rest = ", ".join(f"{k} {num(v)}" for k, v in ev.items() if "/" not in k)
     return lines + ["", f"Also: {rest}." if rest else "", ""]
 
 
@@ -161,7 +138,7 @@ def _train_section(t: dict, cfg, export: dict | None) -> list[str]:
     over = f" with overrides `{' '.join(cfg.train.overrides)}`" if cfg.train.overrides else ""
     lines = ["## 3. Training and export (docs/method.md, \"Training on a CPU\")", "",
              f"Recipe `{cfg.train.recipe}`{over} (architecture `{t['architecture']}`), on the training set of "
-             f"section 2. The `train` stage took {_f(t['seconds'], 0)} s in all (both stages, image decoding, the "
+             f"section 2. The `train` stage took {num(t['seconds'], 0)} s in all (both stages, image decoding, the "
              "held-out monitor, checkpoints).", "",
              _pretrain_line(t.get("pretrain")), _finetune_line(t), "",
              *_monitor_lines(t.get("eval", {}), t.get("monitor")),
@@ -180,15 +157,15 @@ def scorer_targets(table: dict, route: str) -> list[dict]:
     for k, e in table["factors"].items():
         out.append({"key": f"factor/{k}", "target": f"{k}: SRCC >= {FACTOR_SRCC_TARGET}, MAE below the median "
                                                     "answer's",
-                    "value": f"SRCC {_f(e['srcc'])}, MAE {_f(e['mae'], 2)} vs {_f(e['mae_median'], 2)}",
-                    "met": _at_least(e["srcc"], FACTOR_SRCC_TARGET) and e["mae"] < e["mae_median"]})
+                    "value": f"SRCC {num(e['srcc'])}, MAE {num(e['mae'], 2)} vs {num(e['mae_median'], 2)}",
+                    "met": at_least(e["srcc"], FACTOR_SRCC_TARGET) and e["mae"] < e["mae_median"]})
     s = table.get("s_l", {}).get(route)
     out.append({"key": "s_l", "target": f"S_L ({route} C_L) vs the visibility label: SRCC >= {S_L_SRCC_TARGET}",
-                "value": f"SRCC {_f(s['srcc']) if s else '-'}", "met": bool(s) and _at_least(s["srcc"], S_L_SRCC_TARGET)})
+                "value": f"SRCC {num(s['srcc']) if s else '-'}", "met": bool(s) and at_least(s["srcc"], S_L_SRCC_TARGET)})
     p = table.get("dpcs")
     out.append({"key": "dpcs", "target": f"DPCS vs the label DPCS: SRCC >= {DPCS_SRCC_TARGET}, MAE <= {DPCS_MAE_TARGET}",
-                "value": f"SRCC {_f(p['srcc'])}, MAE {_f(p['mae'], 2)}" if p else "-",
-                "met": bool(p) and _at_least(p["srcc"], DPCS_SRCC_TARGET) and p["mae"] <= DPCS_MAE_TARGET})
+                "value": f"SRCC {num(p['srcc'])}, MAE {num(p['mae'], 2)}" if p else "-",
+                "met": bool(p) and at_least(p["srcc"], DPCS_SRCC_TARGET) and p["mae"] <= DPCS_MAE_TARGET})
     return out
 
 
@@ -197,7 +174,7 @@ def _targets_lines(table: dict, route: str) -> list[str]:
     lines = ["Targets of the tiny CPU scorer on this synthetic held-out set (the project's targets, not the "
              f"paper's): **{sum(r['met'] for r in rows)} of {len(rows)} met**.", "",
              "| target | this run | |", "|---|---|---|"]
-    return lines + [f"| {r['target']} | {r['value']} | {_met(r['met'])} |" for r in rows] + [""]
+    return lines + [f"| {r['target']} | {r['value']} | {met(r['met'])} |" for r in rows] + [""]
 
 
 def _factor_rows(table: dict) -> list[str]:
@@ -207,9 +184,9 @@ def _factor_rows(table: dict) -> list[str]:
              "|---|---|---|---|---|---|" + ("---|---|" if probe else "")]
     for k, e in table["factors"].items():
         p = e.get("probe")
-        tail = (f" {_f(p['srcc'])} | {_met(e.get('at_or_above_probe'))} |" if p else " - | - |") if probe else ""
-        lines.append(f"| {k} | {e['n']} | {_f(e['srcc'])}{_ci(e['srcc_ci'])} | {_f(e['mae'], 2)} | "
-                     f"{_f(e['mae_median'], 2)} | {'yes' if e['mae'] < e['mae_median'] else 'no'} |" + tail)
+        tail = (f" {num(p['srcc'])} | {met(e.get('at_or_above_probe'))} |" if p else " - | - |") if probe else ""
+        lines.append(f"| {k} | {e['n']} | {num(e['srcc'])}{interval(e['srcc_ci'])} | {num(e['mae'], 2)} | "
+                     f"{num(e['mae_median'], 2)} | {'yes' if e['mae'] < e['mae_median'] else 'no'} |" + tail)
     return lines
 
 
@@ -219,17 +196,17 @@ def _s_l_rows(table: dict, route: str, s_l_from_c_l: bool = True) -> list[str]:
              "|---|---|---|---|---|---|"]
     for r, e in table.get("s_l", {}).items():
         name = C_L_ROUTES.get(r, r) + (mark if r == route else "")
-        lines.append(f"| {name} | {e['n']} | {_f(e['srcc'])}{_ci(e['srcc_ci'])} | {_f(e['mae'], 2)} | "
-                     f"{_f(e['mae_median'], 2)} | {_f(e['c_l_range'], 4)} |")
+        lines.append(f"| {name} | {e['n']} | {num(e['srcc'])}{interval(e['srcc_ci'])} | {num(e['mae'], 2)} | "
+                     f"{num(e['mae_median'], 2)} | {num(e['c_l_range'], 4)} |")
     return lines
 
 
 def _factor_table_lines(table: dict, route: str, s_l_from_c_l: bool = True) -> list[str]:
     p = table.get("dpcs")
     dpcs = ([f"Model DPCS against the label DPCS (the generator's labels through the paper's formula, same "
-             f"factors; `alignment/oracle_dpcs.json`): SRCC {_f(p['srcc'])}{_ci(p['srcc_ci'])}, MAE "
-             f"{_f(p['mae'], 2)} (always answering the median label DPCS: {_f(p['mae_median'], 2)}), mean "
-             f"{_f(p['mean_pred'], 2)} vs {_f(p['mean_label'], 2)} over {p['n']} images.", ""] if p else [])
+             f"factors; `alignment/oracle_dpcs.json`): SRCC {num(p['srcc'])}{interval(p['srcc_ci'])}, MAE "
+             f"{num(p['mae'], 2)} (always answering the median label DPCS: {num(p['mae_median'], 2)}), mean "
+             f"{num(p['mean_pred'], 2)} vs {num(p['mean_label'], 2)} over {p['n']} images.", ""] if p else [])
     return ["### What the scorer learned, factor by factor (docs/method.md, \"Evaluation\", \"Per-factor learning\")",
             "", f"On the {table['n_images']} held-out images ([alignment/factor_table.md](alignment/factor_table.md)). "
             "E[S] is the expected answer of a factor's prompt (before VACW) against its label; a factor is "
@@ -246,7 +223,7 @@ def _raw_c_l_lines(a: dict, score: dict | None) -> list[str]:
     raw = a.get("raw_c_l")
     if not raw:
         return []
-    srcc = _f(raw["srcc"]) if raw.get("srcc") is not None else f"undefined ({raw.get('srcc_undefined')})"
+    srcc = num(raw["srcc"]) if raw.get("srcc") is not None else f"undefined ({raw.get('srcc_undefined')})"
     rng = (a.get("factor_table", {}).get("s_l", {}).get("raw", {}).get("c_l_range")
            or (score or {}).get("raw_c_l", {}).get("c_l_range"))
     spread = ""
@@ -256,8 +233,8 @@ def _raw_c_l_lines(a: dict, score: dict | None) -> list[str]:
         spread = (f"C_L between {rng[0]:.4f} and {rng[1]:.4f}, so {s_l} and the VACW weight 1 - C_L lies between "
                   f"{1 - rng[1]:.4f} and {1 - rng[0]:.4f}; ")
     return ["With the paper's C_L = sigmoid(logit of \"clear\") (`scores/heldout_raw_c_l.jsonl`, "
-            f"`alignment/raw_c_l.json`) the same model gives {spread}mean DPCS {_f(raw['mean_model_dpcs'], 2)}, DPCS "
-            f"SRCC against the label DPCS {srcc}, MAE {_f(raw['mae'])}. A raw logit has no fixed zero (training "
+            f"`alignment/raw_c_l.json`) the same model gives {spread}mean DPCS {num(raw['mean_model_dpcs'], 2)}, DPCS "
+            f"SRCC against the label DPCS {srcc}, MAE {num(raw['mae'])}. A raw logit has no fixed zero (training "
             "on the answers fixes only differences between logits), so the level of this reading is arbitrary "
             "(docs/method.md, \"Lane clarity C_L and S_L\"); the demo reads C_L as the log-odds of "
             "\"clear\" against \"unclear\" (ours; `score.lane_clarity_logit`).", ""]
@@ -276,7 +253,7 @@ def _alignment_section(a: dict, route: str, score: dict | None = None, export: d
              f"(`{a['factor_set']}`), as the paper's human evaluators did with their ratings. No human rated "
              "these images.", "",
              "| metric | model GCS | model DPCS |", "|---|---|---|"]
-    lines += [f"| {label} | {_f(g[k])} | {_f(p[k])} |" for label, k in rows]
+    lines += [f"| {label} | {num(g[k])} | {num(p[k])} |" for label, k in rows]
     lines += [f"| n images | {a['n']} | {a['n']} |", "",
               "SRCC is the Spearman rank correlation over images (1 = same order); MAE the mean absolute "
               "difference in confidence points (0-10); within_1 the share of images within 1 point. "
@@ -297,183 +274,6 @@ def _alignment_section(a: dict, route: str, score: dict | None = None, export: d
     return lines
 
 
-# ----------------------------------------------------------------------------- real photos
-def _order_cell(cell: dict | None, key: str) -> str:
-    if cell is None:
-        return "-"
-    c = cell[key]
-    return f"{_pct(c['share_ordered'])} ({c['tied']} tied / {c['n_pairs']})"
-
-
-def _ordering_table(r: dict) -> list[str]:
-    """Severity x {all pairs, same photo} share ordered, for each measure the report has."""
-    order = r["ordering"]
-    cols = [(m, k) for m in order for k in ("all_pairs", "same_photo")]
-    head = " | ".join(f"{'S_L' if m == 's_l' else 'E[S]'}, {'all pairs' if k == 'all_pairs' else 'same photo'}"
-                      for m, k in cols)
-    lines = [f"| severity | {head} |", "|---|" + "---|" * len(cols)]
-    sevs = list(next(iter(order.values()))["by_severity"]) if order else []
-    for sev in sevs:
-        lines.append(f"| {sev} | " + " | ".join(_order_cell(order[m]["by_severity"].get(sev), k) for m, k in cols)
-                     + " |")
-    lines.append(f"| moderate ({MODERATE[0]}-{MODERATE[1]}) | "
-                 + " | ".join(_order_cell(order[m]["moderate"], k) for m, k in cols) + " |")
-    lines.append("| all | " + " | ".join(f"**{_order_cell(order[m]['overall'], k)}**" for m, k in cols) + " |")
-    return lines
-
-
-def _order_target_line(r: dict, m: str) -> str:
-    o, met, goal = r["ordering"][m], r["target_met"][m], _pct(r["target"])
-    parts = []
-    for name, cell, ok in (("moderate severities", o["moderate"], met["moderate"]),
-                           ("all severities", o["overall"], met["overall"])):
-        if cell is None:
-            parts.append(f"{name}: no copy")
-            continue
-        a = cell["all_pairs"]
-        parts.append(f"{name} {a['ordered']} of {a['n_pairs']} pairs ordered ({_pct(a['share_ordered'])}; "
-                     f"{a['tied']} tied, {a['reversed']} reversed) against the {goal} target: {_met(ok)}")
-    return f"- {MEASURE_NAMES.get(m, m)}: " + "; ".join(parts) + "."
-
-
-def _real_section(r: dict, trained_on_real: bool) -> list[str]:
-    seen = ("synthetic images and degraded copies of the *training* side of the same split" if trained_on_real
-            else "synthetic images only")
-    lines = ["## 5. Real photos (held-out side of the fixed split)", "",
-             f"**Data:** {r['data']}. The scorer trained on {seen}; none of these photos.", "",
-             "| folder (photos as they are) | n | mean S_L | mean DPCS |", "|---|---|---|---|"]
-    lines += [f"| {g} | {v['n']} | {_f(v['mean_visibility'], 2)} | {_f(v['mean_dpcs'], 2)} |"
-              for g, v in r["folders"].items()]
-    lines += ["", "A clear photo should score above a degraded one (a check of ours, not the paper's). Share of "
-              "(clear, degraded) pairs where the clear photo's value is strictly higher, for S_L (the scorer's "
-              "visibility term, docs/method.md \"Lane clarity C_L and S_L\") and for E[S] of the visibility prompt; "
-              "*all pairs* compares every clear photo with every degraded copy, *same photo* each copy with the "
-              f"photo it was made from; a tie is not ordered. Severities {r['severities']}:", "",
-              *_ordering_table(r), ""]
-    lines += [_order_target_line(r, m) for m in r["ordering"]]
-    if "measured" in r:
-        lines += _measured_lines(r["measured"])
-    lines += ["", "Report: [real_photos/report.md](real_photos/report.md) (per degradation); scores: "
-              "`scores/real.jsonl`, `scores/real_degraded.jsonl`.", "",
-              "![held-out real photos with their scores](real_photos/photos.png)", "",
-              "![degraded copies](real_photos/examples.png)", ""]
-    return lines
-
-
-def _measured_lines(m: dict) -> list[str]:
-    """The measured checks of the real-photo stage (``real_photos/report.md``, docs/results.md)."""
-    from .real_checks import KEPT_TARGET, PAIR_TARGETS, REMOVED_TARGET
-
-    names = {"s_l": "S_L", "expected_visibility": "E[S]"}
-    lines = ["", f"Measured reference: {m['n_labelled']} images (photos with a paint mask and their copies) labelled "
-             "with the visibility measured at the photo's paint mask, as the generator labels its images"
-             + (f" (at the scorer's {m['input_size']} px input)" if m.get("input_size") else "")
-             + "; a pair counts where two measured visibilities differ by 2 or more.", "",
-             "| measure | measured pairs ordered | SRCC with the measured visibility | contrast-keeping edits: within 1 "
-             "| paint removed: lower |", "|---|---|---|---|---|"]
-    for k, v in m["pairs"].items():
-        cf = m["counterfactual"].get(k, {})
-        goal = PAIR_TARGETS.get(k)
-        lines.append(f"| {names.get(k, k)} | {_pct(v['share_ordered'])} of {v['n_pairs']} (target {_pct(goal)}: "
-                     f"{_met(_at_least(v['share_ordered'], goal))}) | {_f(m['srcc'].get(k), 2)} | "
-                     f"{_pct(cf.get('contrast_kept'))} | {_pct(cf.get('paint_removed'))} |")
-    peers = {k: v for k, v in m["srcc"].items() if k not in m["pairs"]}
-    lines += ["", "Generic peers against the measured visibility, SRCC: "
-              + ", ".join(f"{k} {_f(v, 2)}" for k, v in peers.items())
-              + f". Targets: S_L within 1 under the contrast-keeping edits in {_pct(KEPT_TARGET)} of photos, lower "
-              f"with the paint removed in {_pct(REMOVED_TARGET)}."]
-    lines += [f"- {t}" for t in m.get("severity_notes", [])]
-    return lines
-
-
-# ----------------------------------------------------------------------------- fusion
-def _fusion_section(fu: dict) -> list[str]:
-    pols = fu["policies"]
-    a = fu["agreement"]
-    lines = ["## 6. Map fusion with the model's confidences (docs/method.md, \"Fusion policies\", \"AME\")", "",
-             f"**Data:** {fu['data']}. Each traversal's images were rendered by the synthetic generator at "
-             "that traversal's image-quality levels and scored by the trained model; a local map's confidence "
-             "is the mean of its images' DPCS.", "",
-             "Mean Average Mapping Error over the link areas (m, lower is better):", "",
-             "| confidence source | " + " | ".join(pols) + " |", "|---|" + "---|" * len(pols)]
-    for name, vals in fu["mean_ame"].items():
-        lines.append(f"| {name} | " + " | ".join(_f(vals.get(p)) for p in pols) + " |")
-    from ..paper_reference import FUSION_AME_MEAN
-
-    lines.append("| paper (their data, not ours) | " + " | ".join(_f(FUSION_AME_MEAN.get(p), 2) for p in pols) + " |")
-    lines += ["", "Rows: `model` = the trained scorer; `oracle_labels` = the rendered images' label DPCS (a "
-              "perfect scorer of the generator); `simulated` = the simulator's idealised default. Same "
-              "traversals and geometry in every row. Policies: baseline fuses all local maps, seqK the K most "
-              "confident, band the top maps within 10% of the best, threshold the images with confidence >= 7.",
-              "", "Per link area with the model's confidences (m):", "",
-              "| link area | " + " | ".join(pols) + " |", "|---|" + "---|" * len(pols)]
-    for area, vals in fu["per_area_ame"].items():
-        lines.append(f"| {area} | " + " | ".join(_f(vals.get(p)) for p in pols) + " |")
-    lines += ["", f"The model scored {a['n_images']} images ({a['clipped']} DPCS values clipped to [0, 10]); "
-              f"Spearman: model vs oracle DPCS per image {_f(a['image_srcc_model_vs_oracle'])}, model vs image "
-              f"quality {_f(a['image_srcc_model_vs_quality'])}, local-map confidence vs traversal quality "
-              f"{_f(a['map_srcc_model_vs_quality'])}.", "",
-              "Tables: [fusion/compare.md](fusion/compare.md), [fusion/model/table.md](fusion/model/table.md), "
-              "[fusion/oracle_labels/table.md](fusion/oracle_labels/table.md)"
-              + (", [fusion/simulated/table.md](fusion/simulated/table.md)" if "simulated" in fu["mean_ame"] else "")
-              + "; per traversal: `fusion/traversals.jsonl`.", "",
-              "![AME](fusion/model/ame.png)", "", "![link area](fusion/model/link_area.png)", "",
-              "![traversals](fusion/traversal_examples.png)", ""]
-    return lines
-
-
-def _fusion_student_lines(rep: dict) -> list[str]:
-    """The student's local-map picks beside the teacher's (``fusion/student_compare.json``)."""
-    lines = ["### The maps the student picks", "",
-             "The deploy stage's ONNX student scores the fusion stage's rendered images; the same policies pick "
-             "local maps from its DPCS ([fusion/student_compare.md](fusion/student_compare.md)):", "",
-             "| student form | seq1 pick equal to the teacher's | seq3 picks overlap | AME inside the teacher's "
-             "bootstrap interval, every policy that has one |", "|---|---|---|---|"]
-    for name, src in rep.get("sources", {}).items():
-        v = src.get("versus_reference")
-        if not v:
-            continue
-        inside = all(x.get("ame_inside_reference_interval") is not False for x in v.values())  # None: no interval
-        lines.append(f"| {name} | {_pct(v['seq1']['pick_equal'])} | {_pct(v['seq3']['pick_overlap'])} | "
-                     f"{'yes' if inside else 'no'} |")
-    return lines + [""]
-
-
-def _culane_section(c: dict) -> list[str]:
-    h = c["lane_questions"]["headline"]
-    auroc = ", ".join(f"{k} {_f(v)}" for k, v in c["day_night"].items())
-    return ["## Real CULane frames of held-out clips", "",
-            f"{c['n_heldout']} real CULane frames (one day clip and the night clip, never in training; the "
-            "recorder's clock cropped off; `fixtures/real_images/culane_clips/`), their lanes from CULane's own "
-            f"`.lines.txt`. Line count answered right in {_pct(h['accuracy'])} of frames, against "
-            f"{_pct(h['majority_accuracy'])} for always giving the most common count "
-            f"({_met(h['accuracy'] > h['majority_accuracy'])}). Day against night, AUROC: {auroc} (the night clip "
-            "was filmed from another mount, so part of the difference is the camera). Reports: "
-            "[culane/lane_questions/lane_questions.md](culane/lane_questions/lane_questions.md), "
-            "[culane/day_night/categorical.md](culane/day_night/categorical.md).", "", *_adverse_lines(c)]
-
-
-def _adverse_lines(c: dict) -> list[str]:
-    """The ACDC condition frames against the CULane day frames, and the CULane counterfactuals."""
-    lines = []
-    if c.get("adverse"):
-        conds = [k for k in next(iter(c["adverse"].values())) if k != "adverse"]
-        lines += ["Real adverse conditions no one here drew: the ACDC frames (`fixtures/real_images/acdc_conditions/`) "
-                  "against the held-out CULane day frames, AUROC (higher = the day frames score clearer; "
-                  "[culane/conditions/categorical.md](culane/conditions/categorical.md)):", "",
-                  "| score | all ACDC frames | " + " | ".join(conds) + " |", "|---|---|" + "---|" * len(conds)]
-        lines += [f"| {s} | {_f(v['adverse'])} | " + " | ".join(_f(v.get(k)) for k in conds) + " |"
-                  for s, v in c["adverse"].items()]
-        lines.append("")
-    if c.get("counterfactual"):
-        cf = c["counterfactual"]
-        lines += ["Counterfactual edits of the held-out CULane frames "
-                  "([culane/counterfactual/counterfactual.md](culane/counterfactual/counterfactual.md)): "
-                  + "; ".join(f"{k}: within 1 under contrast-keeping edits {_pct(v['contrast_kept'])}, lower with "
-                              f"the paint removed {_pct(v['paint_removed'])}" for k, v in cf.items()) + ".", ""]
-    return lines
-
-
 # ----------------------------------------------------------------------------- the documents
 def demo_readme(ctx: StageContext, command: str, stage_names: list[str]) -> str:
     res = ctx.results
@@ -487,18 +287,18 @@ def demo_readme(ctx: StageContext, command: str, stage_names: list[str]) -> str:
         lines += _alignment_section(res["alignment"], cfg.score.lane_clarity_logit, res.get("score"),
                                     res.get("export"))
     if "real_photos" in res:
-        lines += _real_section(res["real_photos"], bool(res.get("data", {}).get("train", {}).get("n_real")))
+        lines += real_section(res["real_photos"], bool(res.get("data", {}).get("train", {}).get("n_real")))
     if "culane" in res:
-        lines += _culane_section(res["culane"])
+        lines += culane_section(res["culane"])
     if "fusion" in res:
-        lines += _fusion_section(res["fusion"])
+        lines += fusion_section(res["fusion"])
     if "deploy" in res:
         from .deploy_stage import deploy_markdown
 
         lines += ["## Deployment: a distilled student in ONNX", "", *deploy_markdown(res["deploy"]),
                   "", "Details: `deploy/report.json`.", ""]
     if "fusion_student" in res:
-        lines += _fusion_student_lines(res["fusion_student"])
+        lines += fusion_student_lines(res["fusion_student"])
     lines += ["## Reproduce", "", f"`{command}` (a second run reuses every finished stage; `--force` redoes them). "
               "Settings: `demo_config.yaml` in this folder.", ""]
     return "\n".join(lines)
