@@ -32,7 +32,7 @@ from peft import LoraConfig as PeftLoraConfig
 from peft import PeftModel, get_peft_model
 from PIL import Image
 from safetensors import SafetensorError
-from safetensors.torch import load_file, save_file
+from safetensors.torch import save_file
 from torch import nn
 from torch.nn import functional as F
 from transformers.modeling_outputs import CausalLMOutputWithPast
@@ -55,6 +55,7 @@ from .vision import (
     tower_tokens,
     weights_provenance,
 )
+from .weights_io import load_strict, one_line, plain_state, read_safetensors, same_file
 
 CONFIG_NAME = "config.json"
 VISION_WEIGHTS = "vision_tower.safetensors"
@@ -194,19 +195,19 @@ class CleanMapModel(nn.Module):
                    "llm_base": "llm_base" if save_base else None}
         if merged:
             weights.update(adapter=None, projector=PROJECTOR_WEIGHTS, lora_merged=True)
-            save_file(_plain(self.projector.state_dict()), str(d / PROJECTOR_WEIGHTS))
+            save_file(plain_state(self.projector.state_dict()), str(d / PROJECTOR_WEIGHTS))
         else:
             weights.update(adapter="adapter", projector=f"adapter/{PROJECTOR_WEIGHTS}")
             self.llm.save_pretrained(str(d / "adapter"), save_embedding_layers=False)
-            save_file(_plain(self.projector.state_dict()), str(d / "adapter" / PROJECTOR_WEIGHTS))
+            save_file(plain_state(self.projector.state_dict()), str(d / "adapter" / PROJECTOR_WEIGHTS))
         if save_tower:
-            save_file(_plain(self.vision_tower.state_dict()), str(d / VISION_WEIGHTS))
+            save_file(plain_state(self.vision_tower.state_dict()), str(d / VISION_WEIGHTS))
         if save_base:
             base = self.base_llm
             (d / "llm_base").mkdir(exist_ok=True)
             base.config.save_pretrained(str(d / "llm_base"))
-            save_file(_plain(untied_state(base_state_dict(base), base)), str(d / "llm_base" / "model.safetensors"),
-                      metadata={"format": "pt"})
+            save_file(plain_state(untied_state(base_state_dict(base), base)),
+                      str(d / "llm_base" / "model.safetensors"), metadata={"format": "pt"})
         self.tokenizer.save_pretrained(str(d / "tokenizer"))
         data = self.config.to_dict()
         data["weights"] = dict(weights, init=self.init)
@@ -257,28 +258,28 @@ class CleanMapModel(nn.Module):
             except PathOutsideRoot as e:
                 raise ModelDirectoryError(str(e)) from None
 
-        projector_state = _read_safetensors(own("projector"))  # small: read first, a bad file fails fast
+        projector_state = read_safetensors(own("projector"))  # small: read first, a bad file fails fast
         if weights.get("vision_tower"):
             tower = create_tower(cfg.vision, pretrained=False)
-            _load_strict(tower, own("vision_tower"))
+            load_strict(tower, own("vision_tower"))
         else:
             if cfg.vision.pretrained_package:  # the package's file must be the one it was trained with
-                _same_file(weights.get("vision_tower_source"), weights_provenance(cfg.vision), "vision", cfg_path)
+                same_file(weights.get("vision_tower_source"), weights_provenance(cfg.vision), "vision", cfg_path)
             tower = create_tower(cfg.vision, pretrained=True)
         base_dir = own("llm_base") if weights.get("llm_base") else None
         if base_dir is None and cfg.llm.pretrained_package:
             converted = converted_llm(cfg.llm.pretrained_package, cfg.llm.config)
-            _same_file(weights.get("llm_source"), converted.source, "llm", cfg_path)
+            same_file(weights.get("llm_source"), converted.source, "llm", cfg_path)
             base_dir = converted.directory
         try:
             llm = build_llm(cfg, "pretrained", source=base_dir)
         except (OSError, ValueError, RuntimeError, SafetensorError) as e:  # corrupt or mismatched: one line
             raise ModelDirectoryError(f"{base_dir or cfg.llm.name_or_path}: cannot open the LLM: "
-                                      f"{_one_line(e)}") from None
+                                      f"{one_line(e)}") from None
         try:
             tokenizer = load_tokenizer(cfg.template, cfg.llm.name_or_path, directory=d / "tokenizer")
         except (OSError, ValueError) as e:
-            raise ModelDirectoryError(f"{d / 'tokenizer'}: cannot open the tokenizer: {_one_line(e)}") from None
+            raise ModelDirectoryError(f"{d / 'tokenizer'}: cannot open the tokenizer: {one_line(e)}") from None
         adapter_dir = None if weights.get("adapter") is None else own("adapter")
         merged = weights.get("adapter") is None
         if merged and base_dir is None:
@@ -296,7 +297,7 @@ class CleanMapModel(nn.Module):
             if isinstance(e, ModelDirectoryError):
                 raise
             raise ModelDirectoryError(f"{adapter_dir or d}: cannot open the LoRA adapter and projector: "
-                                      f"{_one_line(e)}") from None
+                                      f"{one_line(e)}") from None
 
     # ------------------------------------------------------------------ behaviour
     @property
@@ -413,42 +414,3 @@ class CleanMapModel(nn.Module):
 
     def trainable_parameter_names(self) -> list[str]:
         return [n for n, p in self.named_parameters() if p.requires_grad]
-
-
-def _same_file(recorded: dict | None, current: dict | None, part: str, cfg_path: Path) -> None:
-    """A directory that names a package's weights (instead of holding them) opens only with the file
-    it was trained with: the SHA-256 ``save_pretrained`` recorded must be the installed file's."""
-    if not recorded or not current or "sha256" not in recorded or recorded["sha256"] == current.get("sha256"):
-        return
-    raise ModelDirectoryError(
-        f"{cfg_path}: its {part} weights come from {recorded.get('package')} {recorded.get('version')} (file "
-        f"{Path(str(recorded.get('file'))).name}, sha256 {recorded['sha256'][:12]}...), but the installed "
-        f"{current.get('package')} {current.get('version')} has another file (sha256 {current['sha256'][:12]}...); "
-        f"install {recorded.get('package')}=={recorded.get('version')}, or use an export, which holds its weights")
-
-
-def _plain(state: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
-    return {k: v.detach().contiguous().cpu() for k, v in state.items()}
-
-
-def _one_line(e: BaseException) -> str:
-    text = " ".join(str(e).split())
-    return text if len(text) <= 400 else text[:400] + " ..."
-
-
-def _read_safetensors(path: Path) -> dict[str, torch.Tensor]:
-    """A safetensors file's tensors; a missing or corrupt file is a :class:`ModelDirectoryError`."""
-    if not path.is_file():
-        raise ModelDirectoryError(f"{path}: weights file is missing")
-    try:
-        return load_file(str(path))
-    except Exception as e:  # noqa: BLE001 - safetensors raises its own error types for a corrupt header
-        raise ModelDirectoryError(f"{path}: cannot read safetensors: {_one_line(e)}") from None
-
-
-def _load_strict(module: nn.Module, path: Path) -> None:
-    state = _read_safetensors(path)
-    try:
-        module.load_state_dict(state, strict=True)
-    except RuntimeError as e:
-        raise ModelDirectoryError(f"{path}: weights do not match the model: {_one_line(e)}") from None
