@@ -30,6 +30,7 @@ from urllib.parse import quote
 import numpy as np
 
 from ..factors import FACTORS, NUM_ANSWERS
+from ..hashing import update_with_directory, update_with_file
 from ..paths import inside
 from ..scoring.writer import OutputError, not_a_score_row, numbered_rows
 from .config import IMAGE, LANE_CLARITY, LANE_CLARITY_NEGATIVE, LANE_CLARITY_POSITIVE, config_factors
@@ -59,22 +60,13 @@ def model_fingerprint(directory: str | Path) -> str:
     d = Path(directory)
     if not d.is_dir():
         raise TaskError(f"{d}: no such model directory")
-    h = hashlib.sha256()
-    for path in sorted(p for p in d.rglob("*") if p.is_file() and p.name not in _NOT_MODEL_FILES):
-        h.update(path.relative_to(d).as_posix().encode() + b"\0")
-        with path.open("rb") as fh:
-            for block in iter(lambda fh=fh: fh.read(1 << 20), b""):
-                h.update(block)
+    h = update_with_directory(hashlib.sha256(), d, skip=_NOT_MODEL_FILES)
     return f"{d.resolve().name}-{h.hexdigest()[:12]}"
 
 
 def scores_fingerprint(path: str | Path) -> str:
     """``scores-<sha256[:12]>`` of a scores file's bytes (the model version when no model is named)."""
-    h = hashlib.sha256()
-    with Path(path).open("rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            h.update(block)
-    return f"scores-{h.hexdigest()[:12]}"
+    return f"scores-{update_with_file(hashlib.sha256(), Path(path)).hexdigest()[:12]}"
 
 
 def normalised_entropy(p) -> float:

@@ -37,6 +37,7 @@ from tqdm.auto import tqdm
 from ..atomic import write_json
 from ..data.images import DatasetImages
 from ..factors import NUM_ANSWERS
+from ..hashing import update_with_directory
 from ..jsonl import parse_json
 from ..paths import open_regular
 from ..scoring.loaders import load_scorer
@@ -62,12 +63,7 @@ def teacher_fingerprint(directory: str | Path, config: ScoringConfig) -> str:
         raise FileNotFoundError(f"teacher {d}: no such model directory")
     h = hashlib.sha256()
     h.update(json.dumps({"factor_keys": list(config.factor_keys), "dtype": config.dtype}, sort_keys=True).encode())
-    for path in sorted(p for p in d.rglob("*") if p.is_file() and p.name not in _IGNORED_FILES):
-        h.update(path.relative_to(d).as_posix().encode() + b"\0")
-        with path.open("rb") as f:
-            for block in iter(lambda: f.read(1 << 20), b""):
-                h.update(block)
-    return h.hexdigest()
+    return update_with_directory(h, d, skip=_IGNORED_FILES).hexdigest()
 
 
 def dataset_key(dataset) -> str:
