@@ -89,16 +89,18 @@ def test_an_actor_killed_mid_run_leaves_every_id_once(local_ray, job, tmp_path):
     out = tmp_path / "ray.jsonl"
     killed: dict = {}
 
+    earlier = set(_actor_pids())  # the last run's actors may still be on their way out
+
     def kill_one_actor():  # as soon as the pool has written a few rows: most of the run is still to do
         deadline = time.monotonic() + 120
-        pids: list[int] = []
         while time.monotonic() < deadline:
-            pids = pids or _actor_pids()
-            if pids and _rows_written(out) >= 4:
-                killed["rows"] = _rows_written(out)
-                os.kill(pids[0], signal.SIGKILL)
-                killed["pid"] = pids[0]
-                return
+            if _rows_written(out) >= 4:
+                for pid in (p for p in _actor_pids() if p not in earlier):
+                    rows = _rows_written(out)
+                    with contextlib.suppress(ProcessLookupError):  # ended since it was listed: the next
+                        os.kill(pid, signal.SIGKILL)
+                        killed.update(rows=rows, pid=pid)
+                        return
             time.sleep(0.002)
 
     watcher = threading.Thread(target=kill_one_actor)
