@@ -2,7 +2,11 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
+import numpy as np
 import pytest
+from PIL import Image
 
 
 def rows_by_id(rows: list[dict]) -> dict[str, dict]:
@@ -22,3 +26,22 @@ def assert_same_values(a: dict[str, dict], b: dict[str, dict]) -> None:
         assert b[k]["c_l"] == pytest.approx(a[k]["c_l"], abs=1e-6)
         for f, d in a[k]["distributions"].items():
             assert b[k]["distributions"][f] == pytest.approx(d, abs=1e-6), (k, f)
+
+
+def scoring_job(d: Path, model, n_images: int, config) -> tuple[Path, Path, dict[str, dict]]:
+    """``model`` saved to ``d/model``, ``n_images`` random JPEGs and one unreadable file in ``d/imgs``,
+    and one process's rows of them by id (the reference every engine must equal)."""
+    from cleanmap_train.scoring import load_scorer, score_dataset
+    from cleanmap_train.scoring.writer import read_rows
+
+    model.save_pretrained(d / "model")
+    images = d / "imgs"
+    images.mkdir()
+    rng = np.random.default_rng(0)
+    for i in range(n_images):
+        Image.fromarray(rng.integers(0, 255, size=(240, 320, 3), dtype=np.uint8)).save(images / f"im{i:04d}.jpg")
+    (images / "bad.jpg").write_bytes(b"\xff\xd8 this is not a jpeg")
+    reference = d / "one.jsonl"
+    summary = score_dataset(load_scorer(d / "model", config, device="cpu"), images, reference, progress=False)
+    assert (summary.scored, summary.errors) == (n_images, 1)
+    return d / "model", images, rows_by_id(read_rows(reference))

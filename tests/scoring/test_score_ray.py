@@ -17,13 +17,11 @@ import threading
 import time
 from pathlib import Path
 
-import numpy as np
 import psutil
 import pytest
-from PIL import Image
-from scoring_helpers import assert_same_values, rows_by_id
+from scoring_helpers import assert_same_values, rows_by_id, scoring_job
 
-from cleanmap_train.scoring import ScoringConfig, load_scorer, score_dataset
+from cleanmap_train.scoring import ScoringConfig
 from cleanmap_train.scoring.ray_engine import score_on_ray
 from cleanmap_train.scoring.writer import read_rows, shard_paths
 
@@ -46,18 +44,7 @@ def local_ray():
 @pytest.fixture(scope="module")
 def job(tmp_path_factory, model):
     """The tiny model's directory, a folder of images (and one unreadable), one process's rows."""
-    d = tmp_path_factory.mktemp("ray_job")
-    model.save_pretrained(d / "model")
-    images = d / "imgs"
-    images.mkdir()
-    rng = np.random.default_rng(0)
-    for i in range(N_IMAGES):
-        Image.fromarray(rng.integers(0, 255, size=(240, 320, 3), dtype=np.uint8)).save(images / f"im{i:04d}.jpg")
-    (images / "bad.jpg").write_bytes(b"\xff\xd8 this is not a jpeg")
-    reference = d / "one.jsonl"
-    summary = score_dataset(load_scorer(d / "model", CONFIG, device="cpu"), images, reference, progress=False)
-    assert (summary.scored, summary.errors) == (N_IMAGES, 1)
-    return d / "model", images, rows_by_id(read_rows(reference))
+    return scoring_job(tmp_path_factory.mktemp("ray_job"), model, N_IMAGES, CONFIG)
 
 
 def _rows_written(out: Path) -> int:
