@@ -26,9 +26,11 @@ $(DEV): $(STAMP)
 demo: $(STAMP)
 	$(VENV)/bin/cleanmap demo --out runs/demo
 
-## the full test suite (a few minutes on 2 cores)
+## the full test suite (about 13 minutes on 2 cores): a pytest worker per core (at most 4: each holds
+## ~2 GB), a test file per worker so that a file's fixtures are built once
+TEST_WORKERS ?= $(shell n=$$(nproc 2>/dev/null || echo 1); [ $$n -gt 4 ] && n=4; echo $$n)
 test: $(DEV)
-	$(PY) -m pytest -q tests
+	$(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadfile tests
 
 # Label Studio in its own virtualenv (about 1 GB; never in $(VENV)): sentry-sdk 3 stops it at start-up
 LS_VENV  ?= .venv-label-studio

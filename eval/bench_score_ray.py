@@ -45,14 +45,16 @@ def load() -> float:
 
 
 def write_images(dataset: Path, n: int, folder: Path) -> int:
-    """The first ``n`` images of a saved dataset as ``ID.jpg`` files in ``folder``; how many."""
+    """The first ``n`` images of a saved dataset as ``ID.jpg`` files in ``folder`` (a ``/`` in an id as
+    ``__``); how many."""
     import datasets
 
     ds = datasets.load_from_disk(str(dataset))
     ds = ds.select(range(min(n, len(ds)))).select_columns(["id", "image"])
     folder.mkdir(parents=True)
     for row in ds:
-        row["image"].convert("RGB").save(folder / f"{row['id']}.jpg", quality=90)
+        name = str(row["id"]).replace("/", "__")  # the real copies' ids are paths
+        row["image"].convert("RGB").save(folder / f"{name}.jpg", quality=90)
     return len(ds)
 
 
