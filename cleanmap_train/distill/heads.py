@@ -42,25 +42,16 @@ class PooledHead(nn.Module):
 
 class TokenMLPHead(PooledHead):
     """(B, N, C) tokens -> optional LayerNorm over each token's channels -> flattened in raster
-    order (B, N*C) -> :class:`PooledHead`.
-
-    ``token_noise`` > 0 adds, while training only, Gaussian noise of that many standard deviations
-    of the batch's tokens (per channel) to the tokens: the perturbation an int8 tower makes, so that
-    the head does not turn small token errors into different answers."""
+    order (B, N*C) -> :class:`PooledHead`."""
 
     def __init__(self, num_tokens: int, width: int, num_factors: int, hidden: int, dropout: float,
-                 norm: bool = False, token_noise: float = 0.0):
+                 norm: bool = False):
         super().__init__(num_tokens * width, num_factors, hidden, dropout)
         self.token_shape = (num_tokens, width)
         self.norm = nn.LayerNorm(width) if norm else nn.Identity()
-        self.token_noise = token_noise
 
     def forward(self, tokens: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        tokens = tokens.to(self.score_head.weight.dtype)
-        if self.training and self.token_noise > 0:
-            scale = tokens.detach().flatten(0, 1).std(dim=0, correction=0)  # (C,)
-            tokens = tokens + torch.randn_like(tokens) * (self.token_noise * scale)
-        return super().forward(self.norm(tokens).flatten(1))
+        return super().forward(self.norm(tokens.to(self.score_head.weight.dtype)).flatten(1))
 
 
 class TokenTransformerHead(nn.Module):

@@ -63,9 +63,6 @@ class HeadConfig:
         norm: with ``input: tokens`` and ``layers: 0``, a LayerNorm over each token's channels first
             (the tower's tokens come at whatever scale its last layer gives).
         dropout: dropout on the features (and in the transformer) while training.
-        token_noise: with ``input: tokens`` and ``layers: 0``, Gaussian noise added to the tokens
-            while training, in standard deviations of the batch's tokens per channel (0: none): a
-            head trained on perturbed tokens keeps its answers when an int8 tower perturbs them.
     """
 
     input: Literal["pooled", "tokens"] = "pooled"
@@ -75,7 +72,6 @@ class HeadConfig:
     heads: int = 4
     norm: bool = False
     dropout: float = 0.0
-    token_noise: float = 0.0
 
     def __post_init__(self):
         if self.hidden < 0:
@@ -88,10 +84,6 @@ class HeadConfig:
             raise ValueError(f"head.width ({self.width}) must be a positive multiple of head.heads ({self.heads})")
         if not 0.0 <= self.dropout < 1.0:
             raise ValueError(f"head.dropout must be in [0, 1), got {self.dropout}")
-        if not 0.0 <= self.token_noise <= 10.0:
-            raise ValueError(f"head.token_noise must be in [0, 10], got {self.token_noise}")
-        if self.token_noise and (self.input != "tokens" or self.layers):
-            raise ValueError("head.token_noise needs head.input: tokens and head.layers: 0 (the flattened-grid MLP)")
 
 
 @dataclass
@@ -216,7 +208,7 @@ class CleanMapStudent(nn.Module):
             return PooledHead(feats.shape[1], f, h.hidden, h.dropout)
         n, c = feats.shape[1:]
         if h.layers == 0:
-            return TokenMLPHead(n, c, f, h.hidden, h.dropout, norm=h.norm, token_noise=h.token_noise)
+            return TokenMLPHead(n, c, f, h.hidden, h.dropout, norm=h.norm)
         return TokenTransformerHead(n, c, f, width=h.width, layers=h.layers, heads=h.heads, dropout=h.dropout)
 
     @classmethod
