@@ -61,3 +61,12 @@ def test_help_lines_are_the_modules_own():
     bare = build_parser().format_help()
     for name in COMMANDS:
         assert build_parser(name).format_help() == bare, name
+
+
+def test_the_ray_drivers_session_module_imports_nothing_heavy():
+    """A Ray driver (``cleanmap score --engine ray``) reads its settings and session from
+    ``ray_cluster`` before its actors start: no numpy, no fusion stack, and Ray only for a session."""
+    code = ("import cleanmap_train.ray_cluster as rc\n"
+            "rc.check_engine('ray', 'auto')\n"
+            "assert 'numpy' not in sys.modules and 'cleanmap_train.fusion' not in sys.modules\n")
+    assert heavy_imports("import sys\n" + code) == []

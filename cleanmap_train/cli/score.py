@@ -214,8 +214,8 @@ def run_processes(args, config, processes: int) -> int:
 def run_ray(args, config) -> int:
     """``--engine ray``: the actors of a Ray pool score the images; the output is written here."""
     from ..config import ConfigError
-    from ..fusion.engine import EngineError
     from ..locks import OutputRefused
+    from ..ray_cluster import EngineError
     from ..scoring.inputs import InputError
     from ..scoring.ray_engine import score_on_ray
     from ..scoring.writer import OutputError

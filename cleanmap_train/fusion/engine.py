@@ -14,29 +14,34 @@ to the fusion work) and keeps at most a few batches per CPU in flight. A batch w
 its areas failed with the cause. ``fn`` and the areas
 must be picklable, and every node of a cluster needs ``cleanmap_train`` installed.
 
-Ray is an optional extra, ``pip install 'cleanmap_train[ray]'``, imported only here and only by
-the Ray engine.
+Ray is an optional extra, ``pip install 'cleanmap_train[ray]'``, imported only by the Ray engine
+(:mod:`cleanmap_train.ray_cluster` starts or joins it).
 """
 
 from __future__ import annotations
 
 import math
-import re
-from collections.abc import Callable, Iterator, Sequence
-from contextlib import contextmanager
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-ENGINES = ("serial", "ray")
-RAY_EXTRA = "cleanmap_train[ray]"
+from ..ray_cluster import (
+    ENGINES,
+    RAY_EXTRA,
+    EngineError,
+    check_engine,
+    import_ray,
+    ray_error_cause,
+    ray_session,
+)
+
+__all__ = ["ENGINES", "RAY_EXTRA", "AreaOutcome", "EngineError", "attempt", "batch_size", "check_engine",
+           "import_ray", "ray_session", "run_areas", "run_batch"]
+
 #: Batches in flight per CPU of the Ray cluster.
 IN_FLIGHT_PER_CPU = 2
 #: The most areas in one Ray task.
 MAX_BATCH = 64
-
-
-class EngineError(RuntimeError):
-    """The engine cannot run: an unknown engine name, Ray not installed, or a bad Ray setting."""
 
 
 @dataclass(frozen=True)
@@ -68,58 +73,9 @@ def run_batch(fn: Callable[[Any], Any], batch: list[tuple[str, Any]]) -> list[Ar
     return [attempt(fn, area_id, area) for area_id, area in batch]
 
 
-def check_engine(engine: str, address: str | None = None, num_cpus: int | None = None) -> None:
-    """An :class:`EngineError` for an unknown engine or settings the engine does not take."""
-    if engine not in ENGINES:
-        raise EngineError(f"unknown engine {engine!r}; expected one of {', '.join(ENGINES)}")
-    if engine == "serial" and (address is not None or num_cpus is not None):
-        raise EngineError("a Ray address and a CPU count are settings of the ray engine, not of serial")
-    if num_cpus is not None and num_cpus < 1:
-        raise EngineError(f"num_cpus must be >= 1, got {num_cpus}")
-    if address is not None and num_cpus is not None:
-        raise EngineError("num_cpus sets the CPUs of a local Ray; a cluster at an address has its own")
-
-
-def import_ray():
-    """The ``ray`` module, or an :class:`EngineError` that names the extra to install."""
-    try:
-        import ray
-    except ImportError as e:
-        raise EngineError(f"the ray engine needs Ray, which is not installed ({e}); "
-                          f"install the extra: pip install '{RAY_EXTRA}'") from None
-    return ray
-
-
-@contextmanager
-def ray_session(address: str | None = None, num_cpus: int | None = None) -> Iterator[Any]:
-    """A connected Ray: the session already running in this process (kept open), else a new one
-    (shut down on exit) at ``address`` (``auto``, ``HOST:PORT`` or ``ray://HOST:10001``), or, with
-    no address, a local Ray of ``num_cpus`` CPUs (default: all; ``RAY_ADDRESS`` in the environment
-    is used when set, as ``ray.init`` does)."""
-    ray = import_ray()
-    if ray.is_initialized():
-        yield ray
-        return
-    kwargs = {"address": address} if address is not None else {"num_cpus": num_cpus, "include_dashboard": False}
-    try:
-        ray.init(**kwargs)
-    except (ConnectionError, ValueError, RuntimeError) as e:
-        raise EngineError(f"cannot start Ray ({', '.join(f'{k}={v}' for k, v in kwargs.items())}): {e}") from None
-    try:
-        yield ray
-    finally:
-        ray.shutdown()
-
-
 def batch_size(n_areas: int, n_cpus: int) -> int:
     """Areas per Ray task: about ``4 * IN_FLIGHT_PER_CPU`` tasks per CPU, 1 to :data:`MAX_BATCH`."""
     return max(1, min(MAX_BATCH, math.ceil(n_areas / (4 * IN_FLIGHT_PER_CPU * max(n_cpus, 1)))))
-
-
-def _cause(error: Exception) -> str:
-    """The last line of a Ray error (its cause, e.g. ``ModuleNotFoundError: ...``), colours removed."""
-    lines = [ln.strip() for ln in re.sub(r"\x1b\[[0-9;]*m", "", str(error)).splitlines() if ln.strip()]
-    return lines[-1] if lines else ""
 
 
 def _run_ray(fn, items: list[tuple[str, Any]], address, num_cpus, size: int | None) -> list[AreaOutcome]:
@@ -141,7 +97,7 @@ def _run_ray(fn, items: list[tuple[str, Any]], address, num_cpus, size: int | No
             try:
                 out[b] = ray.get(ref)
             except ray.exceptions.RayError as e:
-                msg = f"{type(e).__name__}: {_cause(e)}"
+                msg = f"{type(e).__name__}: {ray_error_cause(e)}"
                 out[b] = [AreaOutcome(area_id, error=msg) for area_id, _ in batches[b]]
         return [o for batch in out for o in batch]
 

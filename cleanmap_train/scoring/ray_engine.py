@@ -30,7 +30,7 @@ What keeps every id exactly once when something dies:
 Images and the model directory are read by the actors, so on a cluster both must be at the same path
 on every node (a shared file system); an image path is sent to the actors made absolute, so an
 error row names it by its absolute path. Ray is the optional extra ``cleanmap_train[ray]``,
-imported only by this engine (:func:`cleanmap_train.fusion.engine.ray_session` starts or joins it).
+imported only by this engine (:func:`cleanmap_train.ray_cluster.ray_session` starts or joins it).
 
 The pool is driven here with Ray core (``ray.remote`` actors, ``ray.wait``) rather than Ray Data's
 ``map_batches``: the driver needs each batch's rows to journal them, and in a trial on this 2-core
@@ -123,7 +123,7 @@ def resolve_actors(actors: int | str, resources: dict, cpus: float, gpus: float)
 
 
 def check_resources(actors: int | str, cpus: float, gpus: float) -> None:
-    from ..fusion.engine import EngineError
+    from ..ray_cluster import EngineError
 
     if actors != "auto" and (isinstance(actors, bool) or not isinstance(actors, int) or actors < 1):
         raise EngineError(f"actors must be an integer >= 1 or 'auto', got {actors!r}")
@@ -158,12 +158,12 @@ def score_on_ray(model_dir: str | Path, source, out_file: str | Path, *, config:
         start and model loading included) to the merged output.
     Raises:
         ConfigError: the directory's ``model_type`` has no registered scorer (before Ray starts);
-        cleanmap_train.fusion.engine.EngineError: Ray is not installed or cannot start, bad
+        cleanmap_train.ray_cluster.EngineError: Ray is not installed or cannot start, bad
             resources, or the pool failed (the rows of the finished batches are kept: rerun);
         InputError, OutputError, OutputLocked: as :func:`.runner.score_dataset`.
     """
-    from ..fusion.engine import check_engine
     from ..locks import locked_output
+    from ..ray_cluster import check_engine
     from .loaders import read_model_config, registered_model_types, scorer_loader
     from .manifest import open_score_inputs
 
@@ -205,7 +205,7 @@ def _run_pool(model_dir: Path, config: ScoringConfig, inputs: ImageInputs, todo:
     (``max_restarts=-1``, ``max_task_retries=-1``)."""
     from tqdm.auto import tqdm
 
-    from ..fusion.engine import EngineError, _cause, ray_session
+    from ..ray_cluster import EngineError, ray_error_cause, ray_session
 
     items = _ray_items(todo)
     batches = [items[i:i + config.batch_size] for i in range(0, len(items), config.batch_size)]
@@ -238,7 +238,7 @@ def _run_pool(model_dir: Path, config: ScoringConfig, inputs: ImageInputs, todo:
                         lines = ray.get(ref)
                     except ray.exceptions.RayError as e:
                         raise EngineError(f"scoring on Ray stopped after {len(written)} of {len(todo)} images ("
-                                          f"{type(e).__name__}: {_cause(e)}); their rows are kept in {journal}, "
+                                          f"{type(e).__name__}: {ray_error_cause(e)}); their rows are kept in {journal}, "
                                           "rerun the same command to score the rest") from None
                     rows = [r for r in map(json.loads, lines) if r["id"] not in written]
                     writer.write(rows)  # flushed: a killed driver keeps every finished batch
