@@ -26,7 +26,7 @@ $(DEV): $(STAMP)
 demo: $(STAMP)
 	$(VENV)/bin/cleanmap demo --out runs/demo
 
-## the full test suite (about 13 minutes on 2 cores): a pytest worker per core (at most 4: each holds
+## the full test suite (about 10 minutes on 2 cores, 3 more for a new virtualenv): a pytest worker per core (at most 4: each holds
 ## ~2 GB), a test file per worker so that a file's fixtures are built once
 TEST_WORKERS ?= $(shell n=$$(nproc 2>/dev/null || echo 1); [ $$n -gt 4 ] && n=4; echo $$n)
 test: $(DEV)
