@@ -45,10 +45,11 @@ from cleanmap_train.fusion import (
     lane_target,
 )
 from cleanmap_train.fusion.dbscan_fusion import PRIOR_SOURCE
-from cleanmap_train.fusion.engine import ray_session, run_areas
+from cleanmap_train.fusion.engine import run_areas
 from cleanmap_train.fusion.geometry import resample_polyline
 from cleanmap_train.fusion.icp import apply_transform, rigid_transform
 from cleanmap_train.fusion.maps import lane_points
+from cleanmap_train.ray_cluster import ray_session
 
 ROOT = Path(__file__).resolve().parents[1]
 MAP = ROOT / "fixtures" / "real_maps" / "lanelet2_karlsruhe" / "mapping_example.osm"

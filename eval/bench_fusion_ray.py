@@ -35,10 +35,11 @@ from pathlib import Path
 
 from cleanmap_train.fusion import LinkArea, ReproduceConfig, fuse_link_area, parse_policy
 from cleanmap_train.fusion.changes import modify_prior
-from cleanmap_train.fusion.engine import ray_session, run_areas
+from cleanmap_train.fusion.engine import run_areas
 from cleanmap_train.fusion.reproduce import find_map_link_areas
 from cleanmap_train.fusion.simulator import simulate_local_maps
 from cleanmap_train.fusion.tiling import Tile
+from cleanmap_train.ray_cluster import ray_session
 from cleanmap_train.streams import stream
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -38,8 +38,8 @@ from cleanmap_train.fusion import (
     reproduce,
     write_lanelet2,
 )
-from cleanmap_train.fusion.engine import ENGINES
 from cleanmap_train.fusion.statistics import format_interval
+from cleanmap_train.ray_cluster import ENGINES
 
 ROOT = Path(__file__).resolve().parents[1]
 LINES = LANE_MARKING_TYPES + ROAD_EDGE_TYPES

@@ -201,7 +201,7 @@ def _run_outputs(args):
 
 def run_reproduce(args) -> int:
     from ..fusion import MapError, ReproduceConfig, reproduce
-    from ..fusion.engine import EngineError
+    from ..ray_cluster import EngineError
     from . import UsageError
 
     overrides = list(args.set)
@@ -264,9 +264,9 @@ def _read_prior(args):
 
 def run_fusion(args) -> int:
     from ..fusion import FusionConfig, MapError, fuse_map, parse_policy, read_lane_map, read_local_maps
-    from ..fusion.engine import EngineError
     from ..fusion.io_geojson import lanes_to_features, write_lane_map
     from ..fusion.lanelet2_update import write_lanelet2
+    from ..ray_cluster import EngineError
     from . import UsageError
 
     cfg = _typed(FusionConfig, args.config, args.set)

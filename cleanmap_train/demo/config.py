@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from ..config import ConfigError, apply_overrides, from_dict, load_yaml, to_dict
-from ..fusion.engine import ENGINES
+from ..ray_cluster import ENGINES
 
 #: The repository root of an editable install (cleanmap_train/demo/config.py -> ../../).
 REPO_ROOT = Path(__file__).resolve().parents[2]

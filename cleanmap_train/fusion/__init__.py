@@ -15,10 +15,11 @@ come in as numbers, or from a :class:`~.simulator.ConfidenceSource`, such as
 :class:`~.model_confidence.ModelConfidence`, which scores rendered images with a scorer it is given.
 """
 
+from ..ray_cluster import ENGINES, EngineError
 from .ame import average_mapping_error, lateral_errors, mapping_metrics
 from .changes import ChangeConfig, UpdateConfig, UpdateResult, change_scores, modify_prior, update_map
 from .dbscan_fusion import DBSCANFusionConfig, FusionOutput, fuse_points
-from .engine import ENGINES, AreaOutcome, EngineError, run_areas
+from .engine import AreaOutcome, run_areas
 from .geo import GeoFrame
 from .icp import ICPConfig, ICPResult, icp, lane_target
 from .io_geojson import read_lane_map, read_local_maps, write_lane_map, write_local_maps

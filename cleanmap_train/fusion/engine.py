@@ -25,18 +25,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from ..ray_cluster import (
-    ENGINES,
-    RAY_EXTRA,
-    EngineError,
-    check_engine,
-    import_ray,
-    ray_error_cause,
-    ray_session,
-)
-
-__all__ = ["ENGINES", "RAY_EXTRA", "AreaOutcome", "EngineError", "attempt", "batch_size", "check_engine",
-           "import_ray", "ray_session", "run_areas", "run_batch"]
+from ..ray_cluster import check_engine, ray_error_cause, ray_session
 
 #: Batches in flight per CPU of the Ray cluster.
 IN_FLIGHT_PER_CPU = 2

@@ -6,15 +6,8 @@ import sys
 
 import pytest
 
-from cleanmap_train.fusion.engine import (
-    RAY_EXTRA,
-    AreaOutcome,
-    EngineError,
-    batch_size,
-    check_engine,
-    import_ray,
-    run_areas,
-)
+from cleanmap_train.fusion.engine import AreaOutcome, batch_size, run_areas
+from cleanmap_train.ray_cluster import RAY_EXTRA, EngineError, check_engine, import_ray
 
 
 def inverse(x):

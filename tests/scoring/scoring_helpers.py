@@ -9,6 +9,11 @@ import pytest
 from PIL import Image
 
 
+def rows_written(out: Path) -> int:
+    """Whole lines written to ``out`` so far (0 before it exists): how far a running scorer is."""
+    return out.read_bytes().count(b"\n") if out.is_file() else 0
+
+
 def rows_by_id(rows: list[dict]) -> dict[str, dict]:
     """Rows keyed by id; fails if an id is written twice."""
     out = {r["id"]: r for r in rows}

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import psutil
 import pytest
-from scoring_helpers import assert_same_values, rows_by_id, scoring_job
+from scoring_helpers import assert_same_values, rows_by_id, rows_written, scoring_job
 
 from cleanmap_train.scoring import ScoringConfig
 from cleanmap_train.scoring.ray_engine import score_on_ray
@@ -45,10 +45,6 @@ def local_ray():
 def job(tmp_path_factory, model):
     """The tiny model's directory, a folder of images (and one unreadable), one process's rows."""
     return scoring_job(tmp_path_factory.mktemp("ray_job"), model, N_IMAGES, CONFIG)
-
-
-def _rows_written(out: Path) -> int:
-    return out.read_bytes().count(b"\n") if out.is_file() else 0
 
 
 def test_rows_equal_one_process_error_rows_included(local_ray, job, tmp_path):
@@ -81,9 +77,9 @@ def test_an_actor_killed_mid_run_leaves_every_id_once(local_ray, job, tmp_path):
     def kill_one_actor():  # as soon as the pool has written a few rows: most of the run is still to do
         deadline = time.monotonic() + 120
         while time.monotonic() < deadline:
-            if _rows_written(out) >= 4:
+            if rows_written(out) >= 4:
                 for pid in (p for p in _actor_pids() if p not in earlier):
-                    rows = _rows_written(out)
+                    rows = rows_written(out)
                     with contextlib.suppress(ProcessLookupError):  # ended since it was listed: the next
                         os.kill(pid, signal.SIGKILL)
                         killed.update(rows=rows, pid=pid)
@@ -113,7 +109,7 @@ def test_a_rerun_after_a_killed_driver_scores_only_what_is_missing(local_ray, jo
                               env=dict(os.environ, RAY_ADDRESS=""))
     try:
         deadline = time.monotonic() + 300  # a second interpreter and two actors import torch on busy cores
-        while _rows_written(out) < 5:
+        while rows_written(out) < 5:
             assert driver.poll() is None, driver.stderr.read()[-3000:]
             assert time.monotonic() < deadline, "the driver wrote no rows"
             time.sleep(0.005)

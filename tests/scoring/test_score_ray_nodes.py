@@ -17,7 +17,7 @@ import time
 from pathlib import Path
 
 import pytest
-from scoring_helpers import assert_same_values, rows_by_id, scoring_job
+from scoring_helpers import assert_same_values, rows_by_id, rows_written, scoring_job
 
 from cleanmap_train.scoring import ScoringConfig
 from cleanmap_train.scoring.writer import read_rows
@@ -65,21 +65,17 @@ def _finish(driver: subprocess.Popen, timeout: float = 300) -> None:
     assert driver.returncode == 0, err[-3000:]
 
 
-def _rows_written(out: Path) -> int:
-    return out.read_bytes().count(b"\n") if out.is_file() else 0
-
-
 def test_two_nodes_one_lost_mid_run_and_replaced_give_the_one_process_rows(cluster, job, tmp_path):
     model_dir, images, reference = job
     assert len(cluster.list_all_nodes()) == 2
     out = tmp_path / "node_lost.jsonl"
     driver = _driver(cluster, model_dir, images, out)
     deadline = time.monotonic() + 300  # a second interpreter and two actors import torch
-    while _rows_written(out) < 4:
+    while rows_written(out) < 4:
         assert driver.poll() is None, driver.communicate()[1][-3000:]
         assert time.monotonic() < deadline, "the driver wrote no rows"
         time.sleep(0.005)
-    written = _rows_written(out)
+    written = rows_written(out)
     (second,) = cluster.worker_nodes
     cluster.remove_node(second, allow_graceful=False)  # its raylet and actor killed
     cluster.add_node(num_cpus=1)
